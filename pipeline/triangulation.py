@@ -91,7 +91,7 @@ NOISE_THRESHOLD_FACTOR = 3.8
 _NOISE_SAMPLE_FRAMES = 128
 #: How much wider the threshold of a detection is the less confident it is: a detection of score
 #: ``s`` gets ``threshold * (1 + widening * (1 - s))``.
-DEFAULT_SCORE_WIDENING = 1.0
+DEFAULT_SCORE_WIDENING = 1.5
 #: Points per vectorized block: large enough to amortize numpy's per-call cost, small enough for
 #: a block's arrays to stay in the processor's cache.
 _BLOCK_POINTS = 8192

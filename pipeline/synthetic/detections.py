@@ -9,7 +9,8 @@ From the true joints, each camera's view gets:
   or below the keys' surface seen through neighbouring keys is missed, or detected with a larger
   error and a low score;
 - random misses (``miss_rate``) and gross outliers (``outlier_rate``): a wrong place, the same
-  joint of a neighbouring finger, or of the other hand (a left/right swap), marked as outliers;
+  joint of a neighbouring finger, or of the other hand (a left/right swap), marked as outliers,
+  each at least 6 sigmas of its joint's occluded noise from the truth;
 - a score that falls with the error, as real detectors' confidences do, except that outliers are
   often confident too (half of them score like good detections).
 """
@@ -80,6 +81,8 @@ BONE_RADIUS = np.array(
 )
 # How much noisier each joint is than the wrist: fingertips are the hardest.
 JOINT_NOISE = np.array([1.0] + [0.9, 1.0, 1.1, 1.35] * 5)
+#: A planted outlier lies at least this many sigmas of its joint's occluded noise from the truth.
+GROSS_ERROR_SIGMAS = 6.0
 NEIGHBOUR_FINGER = {0: (1,), 1: (0, 2), 2: (1, 3), 3: (2, 4), 4: (3,)}
 
 
@@ -93,6 +96,8 @@ class DetectorNoise:
     hand_shift_share: float = 0.35
     occluded_noise: float = 3.0
     occluded_miss: float = 0.45
+    # A random outlier lies between the nearest a gross error may (at least ``outlier_min_px``)
+    # and that plus ``outlier_max_px - outlier_min_px``.
     outlier_min_px: float = 18.0
     outlier_max_px: float = 90.0
 
@@ -247,20 +252,29 @@ def _misses(occluded, noise: DetectorNoise, rng) -> NDArray[np.bool_]:
 
 
 def _plant_outliers(xy, true_xy, missed, sigma, noise: DetectorNoise, rng, width):
-    """Replace a share of the detections by gross errors of three kinds."""
+    """Replace a share of the detections by gross errors of three kinds.
+
+    A gross error lies at least :data:`GROSS_ERROR_SIGMAS` standard deviations of its joint's
+    noise from the truth, counting the larger noise of an occluded view (``sigma`` is the
+    unoccluded noise at the image's width, pixels). Nearer, it would be a displacement that the
+    noise of a detection with the same score could have made: nothing could tell it apart.
+    """
+    widest_sigma = sigma * noise.occluded_noise * JOINT_NOISE
     xy = xy.copy()
     outlier = (rng.random(missed.shape) < noise.outlier_rate) & ~missed
     frames, hands, joints = np.nonzero(outlier)
     kind = rng.choice(3, size=len(frames), p=[0.4, 0.4, 0.2])
     scale = width / 1920.0
     for i, (f, h, j) in enumerate(zip(frames, hands, joints, strict=True)):
-        replacement = _outlier_position(kind[i], f, h, j, true_xy, sigma, noise, scale, rng)
+        nearest = max(noise.outlier_min_px * scale, GROSS_ERROR_SIGMAS * widest_sigma[j])
+        replacement = _outlier_position(kind[i], f, h, j, true_xy, nearest, noise, scale, rng)
         xy[f, h, j] = replacement
     return xy, outlier
 
 
-def _outlier_position(kind, f, h, j, true_xy, sigma, noise: DetectorNoise, scale, rng):
-    """A gross error: another joint's place (neighbouring finger, other hand) or a random one."""
+def _outlier_position(kind, f, h, j, true_xy, nearest, noise: DetectorNoise, scale, rng):
+    """A gross error at least ``nearest`` pixels from the truth: another joint's place
+    (neighbouring finger, other hand) or a random one."""
     truth = true_xy[f, h, j]
     candidates = []
     if kind == 0 and j > 0:
@@ -269,11 +283,13 @@ def _outlier_position(kind, f, h, j, true_xy, sigma, noise: DetectorNoise, scale
         candidates = [true_xy[f, h, c] for c in candidates]
     elif kind == 2:
         candidates = [true_xy[f, 1 - h, j]]
-    far = [c for c in candidates if np.linalg.norm(c - truth) > 6 * max(sigma, 1.0 * scale)]
+    far = [c for c in candidates if np.linalg.norm(c - truth) > nearest]
     if far:
-        return far[rng.integers(len(far))] + rng.normal(0.0, sigma, 2)
+        # The other joint as a detector would place it: with the unoccluded noise.
+        return far[rng.integers(len(far))] + rng.normal(0.0, noise.noise_px * scale, 2)
     angle = rng.uniform(0, 2 * np.pi)
-    radius = rng.uniform(noise.outlier_min_px, noise.outlier_max_px) * scale
+    span = (noise.outlier_max_px - noise.outlier_min_px) * scale
+    radius = rng.uniform(nearest, nearest + span)
     return truth + radius * np.array([np.cos(angle), np.sin(angle)])
 
 

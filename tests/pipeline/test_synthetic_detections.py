@@ -7,6 +7,8 @@ import pytest
 
 from pipeline.synthetic.cameras import synthetic_calibration
 from pipeline.synthetic.detections import (
+    GROSS_ERROR_SIGMAS,
+    JOINT_NOISE,
     DetectorNoise,
     detect,
     joints_at_video_frames,
@@ -74,6 +76,21 @@ def test_misses_and_outliers_follow_their_rates(camera):
     error = np.linalg.norm(found.xy - camera.project(joints), axis=-1)
     assert np.median(error[found.outlier]) > 12 * 2.0
     assert np.all(found.score[missed] == 0)
+
+
+@pytest.mark.parametrize("noise_px", [2.0, 4.0])
+def test_every_outlier_is_a_gross_error(camera, noise_px):
+    # An outlier within the noise an occluded detection of its joint can have would be a draw of
+    # that noise, not a gross error: each lies 6 of those sigmas out (less the noise of the other
+    # joint it may have been taken for).
+    joints = hands_over_keys(1000)
+    noise = DetectorNoise(noise_px=noise_px, miss_rate=0.0, outlier_rate=0.08)
+    found = detect(joints, camera, noise, np.random.default_rng(5))
+    error = np.linalg.norm(found.xy - camera.project(joints), axis=-1)
+    widest = noise_px * noise.occluded_noise * JOINT_NOISE
+    nearest = np.broadcast_to(GROSS_ERROR_SIGMAS * widest, error.shape)[found.outlier]
+    assert np.all(error[found.outlier] > nearest - 4 * noise_px)
+    assert np.mean(error[found.outlier] > nearest) > 0.95
 
 
 def test_scores_fall_with_error_but_many_outliers_score_high(camera):
