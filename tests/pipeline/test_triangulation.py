@@ -395,18 +395,28 @@ def test_vectorized_solver_matches_the_naive_twin(calibration):
 # ---- the stage on a synthetic session --------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def demo_session(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("triangulation") / "demo"
+def write_small_demo(folder, **options):
     # One torch thread: on a busy machine the pose solver's threads otherwise spin against each
     # other and the generator takes ten times longer.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        write_demo_session(folder, DemoOptions(seconds=3.0, video=False, seed=0))
+        write_demo_session(folder, DemoOptions(seconds=3.0, video=False, seed=0, **options))
     finally:
         torch.set_num_threads(threads)
     return folder
+
+
+@pytest.fixture(scope="module")
+def demo_session(tmp_path_factory):
+    return write_small_demo(tmp_path_factory.mktemp("triangulation") / "demo")
+
+
+@pytest.fixture(scope="module")
+def noisy_demo_session(tmp_path_factory):
+    """Twice the detector noise and 8% outliers (the issue's noisy setting)."""
+    folder = tmp_path_factory.mktemp("triangulation") / "noisy"
+    return write_small_demo(folder, noise_px=4.0, outlier_rate=0.08)
 
 
 def planted_on_timeline(folder, session, frames):
@@ -420,14 +430,18 @@ def planted_on_timeline(folder, session, frames):
     return planted
 
 
-def test_synthetic_session_meets_the_targets(demo_session):
-    capture = load_capture(demo_session)
+@pytest.mark.parametrize(
+    ("session_fixture", "max_mpjpe_mm"), [("demo_session", 5.0), ("noisy_demo_session", 8.0)]
+)
+def test_synthetic_session_meets_the_targets(request, session_fixture, max_mpjpe_mm):
+    folder = request.getfixturevalue(session_fixture)
+    capture = load_capture(folder)
     keypoints = load_keypoints2d(capture.session.keypoints2d_path, capture.session.cameras)
     result = run_triangulation(capture, keypoints)
-    truth = np.load(demo_session / "ground_truth" / "joints3d.npz")["xyz"]
+    truth = np.load(folder / "ground_truth" / "joints3d.npz")["xyz"]
     assert result.xyz.shape == truth.shape
     frames = truth.shape[0]
-    planted = planted_on_timeline(demo_session, capture.session, frames)
+    planted = planted_on_timeline(folder, capture.session, frames)
     detected = _detected_on_timeline(capture, keypoints, frames)
     recall = (~result.inliers[planted & detected]).mean()
     kept = result.inliers[~planted & detected].mean()
@@ -435,7 +449,7 @@ def test_synthetic_session_meets_the_targets(demo_session):
     assert (planted & detected).sum() > 300
     assert recall >= 0.95
     assert kept >= 0.98
-    assert mpjpe_mm <= 5.0
+    assert mpjpe_mm <= max_mpjpe_mm
     assert result.summary["joints_triangulated"] > 0.99
 
 
