@@ -34,13 +34,28 @@ def test_every_stage_runs_and_writes_its_result(processed):
         assert result_path(session, stage).is_file()
 
 
+def assert_meets_the_targets(report, max_triangulated_mm, max_ik_mm, min_f1):
+    assert report["outliers"]["recall"] >= 0.95
+    assert report["outliers"]["inliers_kept"] >= 0.98
+    assert report["mpjpe_mm"]["triangulated"] <= max_triangulated_mm
+    assert report["mpjpe_mm"]["ik"] <= max_ik_mm
+    assert report["f1_after_ik"] >= min_f1
+    assert report["f1_after_ik"] > report["f1_before_ik"]
+
+
 def test_the_result_is_scored_by_evaluate(processed):
     session, _ = processed
-    report = evaluate_session(session)
-    assert report["mpjpe_mm"]["triangulated"] < 10
-    assert report["mpjpe_mm"]["ik"] < 12
-    assert report["f1_after_ik"] is not None and report["f1_before_ik"] is not None
-    assert report["outliers"]["recall"] > 0.8
+    assert_meets_the_targets(evaluate_session(session), 5.0, 6.0, 0.95)
+
+
+def test_a_noisy_session_meets_its_targets(tmp_path):
+    from pipeline.synthetic.demo import DemoOptions, write_demo_session
+
+    session = tmp_path / "noisy"
+    options = DemoOptions(seconds=3.0, video=False, seed=7, noise_px=4.0, outlier_rate=0.08)
+    write_demo_session(session, options)
+    process_session(session)
+    assert_meets_the_targets(evaluate_session(session), 8.0, 8.0, 0.92)
 
 
 def test_a_second_run_skips_what_is_up_to_date(processed):
