@@ -58,6 +58,7 @@ class _Context:
     capture: Capture
     force: bool
     outcomes: list[StageOutcome] = field(default_factory=list)
+    keypoints: Any = None  # the session's checked 2D keypoints, when triangulation is asked for
 
     def reload(self) -> None:
         self.capture = load_capture(self.root)
@@ -96,6 +97,9 @@ def process_session(
     context = _Context(root=Path(path), capture=capture, force=force)
     context.root = context.capture.session.root
     chosen = [stage for stage in STAGES if stage in stages]
+    if "triangulate" in chosen:
+        # Bad keypoints are refused before sync writes anything.
+        context.keypoints = _load_keypoints(capture)
     for index, stage in enumerate(chosen):
         part = _part(progress, index / len(chosen), (index + 1) / len(chosen), stage)
         start = time.perf_counter()
@@ -249,20 +253,28 @@ def _sync_lines(result) -> list[str]:
 
 
 def _triangulate(context: _Context, progress: Progress) -> tuple[str, list[str]]:
-    from pipeline.timeline import load_keypoints2d
     from pipeline.triangulation import run_triangulation, write_keypoints3d
 
-    session = context.capture.session
-    if session.keypoints2d_path is None:
-        raise InputError(session.json_path, "'keypoints2d' is not set: run detection first")
     inputs = stage_inputs(context.capture, "triangulate")
     if _fresh(context, "triangulate", inputs, {}):
         return "up to date", []
-    keypoints = load_keypoints2d(session.keypoints2d_path, session.cameras)
+    keypoints = context.keypoints
+    if keypoints is None:
+        keypoints = _load_keypoints(context.capture)
     result = run_triangulation(context.capture, keypoints, progress=progress)
     write_keypoints3d(context.root, result)
     write_record(context.root, "triangulate", inputs, {})
     return "ran", _triangulation_lines(result)
+
+
+def _load_keypoints(capture: Capture):
+    """The session's ``keypoints2d.npz``, checked against its cameras (``InputError`` if not)."""
+    from pipeline.timeline import load_keypoints2d
+
+    session = capture.session
+    if session.keypoints2d_path is None:
+        raise InputError(session.json_path, "'keypoints2d' is not set: run detection first")
+    return load_keypoints2d(session.keypoints2d_path, session.cameras)
 
 
 def _triangulation_lines(result) -> list[str]:

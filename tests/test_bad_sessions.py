@@ -38,9 +38,10 @@ def test_keypoints_without_a_camera_of_the_session(small_synthetic_session, tmp_
 def test_keypoints_of_another_shape(small_synthetic_session, tmp_path):
     folder = _copy(small_synthetic_session, tmp_path)
     _rewrite_keypoints(folder, lambda a: a.update({"cam1/xy": a["cam1/xy"][..., :20, :]}))
-    result = run_main("process", str(folder), "--stages", "triangulate")
+    result = run_main("process", str(folder))
     assert_one_line_error(result, "keypoints2d.npz", "cam1")
-    assert not result_path(folder, "triangulate").exists()
+    # Refused before any stage: not even sync, which does not read the keypoints, wrote a file.
+    assert not (folder / "results").exists()
 
 
 def test_a_calibration_without_the_sessions_cameras(small_synthetic_session, tmp_path):
