@@ -208,21 +208,11 @@ def _import_keypoints(args: argparse.Namespace) -> int:
 
 def _write_keypoints(capture, arrays, verb: str) -> int:
     """Merge ``arrays`` into the session's keypoints2d.npz (other cameras kept) and name it."""
-    from pipeline.detect import write_keypoints2d
+    from pipeline.detect import merge_keypoints2d
     from pipeline.session import save_session
-    from pipeline.timeline import load_keypoints2d
 
     session = capture.session
-    target = session.keypoints2d_path or session.root / "keypoints2d.npz"
-    merged = {}
-    if target.is_file():
-        old = load_keypoints2d(target, session.cameras)
-        merged = {camera: (kp.xy, kp.score) for camera, kp in old.items()}
-    merged.update(arrays)
-    missing = [camera for camera in session.cameras if camera not in merged]
-    if missing:
-        raise InputError(target, f"no keypoints for {', '.join(missing)} yet: give every camera")
-    write_keypoints2d(target, merged, session.cameras)
+    target = merge_keypoints2d(session, arrays)
     if session.keypoints2d is None:
         session.keypoints2d = target.name
         save_session(session)

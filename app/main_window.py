@@ -32,7 +32,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app import pipeline_actions
+from app import dialogs, pipeline_actions
 from app.document import SessionDocument, recovery_available
 from app.jobs import JobRunner
 from app.overlays import overlay_for, video_frame_of
@@ -182,6 +182,9 @@ class MainWindow(QMainWindow):
         self.quit_action = self._action("&Quit", self.close, keys.Quit)
         self.sync_action = self._action("&Auto-sync", self.run_sync, "Ctrl+Shift+S")
         self.detect_action = self._action("&Detect Keypoints…", self.run_detect)
+        self.import_keypoints_action = self._action(
+            "Import &Keypoints…", self.run_import_keypoints
+        )
         self.stage_actions = {
             name: self._action(f"&{name}", lambda s=stage: self.run_stage(s))
             for name, stage in STAGE_ACTIONS.items()
@@ -218,6 +221,7 @@ class MainWindow(QMainWindow):
         self._session_actions = [
             self.save_action, self.save_as_action, self.export_pig_action,
             self.export_joints_action, self.sync_action, self.detect_action,
+            self.import_keypoints_action,
             *self.stage_actions.values(), self.evaluate_action, self.run_all_action,
             self.annotate_action, self.play_action, *self.step_actions,
         ]  # fmt: skip
@@ -244,6 +248,7 @@ class MainWindow(QMainWindow):
         pipeline_menu = bar.addMenu("&Pipeline")
         pipeline_menu.addAction(self.sync_action)
         pipeline_menu.addAction(self.detect_action)
+        pipeline_menu.addAction(self.import_keypoints_action)
         for action in self.stage_actions.values():
             pipeline_menu.addAction(action)
         pipeline_menu.addAction(self.evaluate_action)
@@ -788,13 +793,50 @@ class MainWindow(QMainWindow):
         self._start("Run All", pipeline_actions.run_all)
 
     def run_detect(self) -> None:
-        model, _ = QFileDialog.getOpenFileName(
-            self, "Choose a hand keypoint model", "", "ONNX models (*.onnx)"
+        import onnxruntime
+
+        session = self.document.session
+        dialog = dialogs.DetectDialog(
+            self.document.cameras,
+            {camera: session.video_path(camera) is not None for camera in self.document.cameras},
+            model=str(self.settings.value("detect/model", "")),
+            detector=str(self.settings.value("detect/detector", "")),
+            cuda_available="CUDAExecutionProvider" in onnxruntime.get_available_providers(),
+            parent=self,
         )
-        if model:
-            self._start(
-                "Detect", pipeline_actions.detect, model, None, on_success=self._apply_detection
-            )
+        if not dialogs.accepted(dialog):
+            return
+        options = dialog.options()
+        self.settings.setValue("detect/model", options.model)
+        self.settings.setValue("detect/detector", options.detector or "")
+        self._start(
+            "Detect",
+            pipeline_actions.detect,
+            options.model,
+            options.detector,
+            list(options.cameras),
+            options.device,
+            on_success=self._apply_detection,
+        )
+
+    def run_import_keypoints(self) -> None:
+        dialog = dialogs.ImportKeypointsDialog(
+            self.document.cameras,
+            has_keypoints=self.document.session.keypoints2d_path is not None
+            and self.document.session.keypoints2d_path.is_file(),
+            parent=self,
+        )
+        if not dialogs.accepted(dialog):
+            return
+        options = dialog.options()
+        self._start(
+            "Import Keypoints",
+            pipeline_actions.import_keypoints,
+            options.sources,
+            options.format,
+            options.swap_handedness,
+            on_success=self._apply_detection,
+        )
 
     def _apply_detection(self, result: ActionResult) -> str:
         from pipeline.session import load_session, save_session

@@ -165,19 +165,51 @@ def _evaluation_line(report: dict[str, Any]) -> str:
 
 
 def detect(
-    capture: Capture, model_path: str, detector_path: str | None, progress: Progress
+    capture: Capture,
+    model_path: str,
+    detector_path: str | None,
+    cameras: list[str] | None,
+    device: str | None,
+    progress: Progress,
 ) -> ActionResult:
-    """Detect 2D hand keypoints in every camera's video with an ONNX model."""
-    from pipeline.detect import run_detection, write_keypoints2d
+    """Detect 2D hand keypoints in the videos of ``cameras`` (all: ``None``) with an ONNX model;
+    the other cameras keep theirs."""
+    from pipeline.detect import merge_keypoints2d, run_detection
 
-    session = capture.session
     arrays = run_detection(
-        capture, model_path, detector_path=detector_path, progress=progress
+        capture,
+        model_path,
+        detector_path=detector_path,
+        cameras=cameras,
+        device=device,
+        progress=progress,
     )
-    target = session.keypoints2d_path or session.root / "keypoints2d.npz"
-    write_keypoints2d(target, arrays, session.cameras)
+    target = merge_keypoints2d(capture.session, arrays)
     frames = sum(len(xy) for xy, _ in arrays.values())
     return ActionResult(
         (f"Detected hands in {frames} frames of {len(arrays)} cameras: {target.name}",),
+        results_changed=True,
+    )
+
+
+def import_keypoints(
+    capture: Capture,
+    sources: dict[str, str],
+    format: str,
+    swap_handedness: bool | None,
+    progress: Progress,
+) -> ActionResult:
+    """Import the 2D keypoints another tool wrote, camera -> file in ``sources``; the other
+    cameras keep theirs."""
+    from pipeline.detect import merge_keypoints2d
+    from pipeline.keypoint_import import import_capture_keypoints
+
+    arrays = import_capture_keypoints(
+        capture, sources, format, swap_handedness=swap_handedness, progress=progress
+    )
+    target = merge_keypoints2d(capture.session, arrays)
+    frames = sum(len(xy) for xy, _ in arrays.values())
+    return ActionResult(
+        (f"Imported keypoints of {frames} frames of {len(arrays)} cameras: {target.name}",),
         results_changed=True,
     )

@@ -59,6 +59,7 @@ from pipeline.calibration import check_image_size
 from pipeline.capture import Capture
 from pipeline.errors import InputError
 from pipeline.progress import Progress, no_progress
+from pipeline.session import Session
 from pipeline.video import VideoReader
 
 #: Joints per hand (the contract's MediaPipe / OpenPose order).
@@ -1162,6 +1163,43 @@ def write_keypoints2d(
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **content)
     return path
+
+
+def merge_keypoints2d(
+    session: Session, arrays: Mapping[str, tuple[np.ndarray, np.ndarray]]
+) -> Path:
+    """Write ``arrays`` into the session's ``keypoints2d.npz``, keeping the other cameras'.
+
+    Parameters
+    ----------
+    session
+        The session; its ``keypoints2d`` file, or ``keypoints2d.npz`` in its folder when it
+        names none (naming it in ``session.json`` is the caller's part).
+    arrays
+        camera -> ``(xy (F_c, 2, 21, 2) px, score (F_c, 2, 21))`` for some of its cameras.
+
+    Returns
+    -------
+    The file written (atomically).
+
+    Raises
+    ------
+    InputError
+        When a camera would be left without keypoints (a new file needs every camera), or the
+        existing file does not fit the session.
+    """
+    from pipeline.timeline import load_keypoints2d
+
+    target = session.keypoints2d_path or session.root / "keypoints2d.npz"
+    merged = {}
+    if target.is_file():
+        old = load_keypoints2d(target, session.cameras)
+        merged = {camera: (kp.xy, kp.score) for camera, kp in old.items()}
+    merged.update(arrays)
+    missing = [camera for camera in session.cameras if camera not in merged]
+    if missing:
+        raise InputError(target, f"no keypoints for {', '.join(missing)} yet: give every camera")
+    return write_keypoints2d(target, merged, session.cameras)
 
 
 def _contract_arrays(camera: str, xy: np.ndarray, score: np.ndarray):

@@ -65,6 +65,7 @@ from PySide6.QtWidgets import (
 )
 
 from pipeline.hand_template import JOINT_NAMES_21
+from widgets import palette
 from widgets.frame_source import FrameSource
 
 __all__ = [
@@ -241,7 +242,7 @@ def overlay_from_results(
 # Looks
 
 
-HAND_COLORS = (QColor("#4fc3f7"), QColor("#ffb74d"))  # left: sky blue, right: orange
+HAND_COLORS = tuple(QColor(color) for color in palette.HAND_COLORS)
 REJECTED_COLOR = QColor("#ff5252")
 FORCED_IN_COLOR = QColor("#69f0ae")
 FORCED_OUT_COLOR = QColor("#b0bec5")

@@ -7,6 +7,10 @@ FINGER_COLORS = ("#d55e00", "#e69f00", "#f0e442", "#56b4e9", "#cc79a7")
 the 3D view draws pressed keys green."""
 
 
+HAND_COLORS = ("#4fc3f7", "#ffb74d")
+"""Left hand sky blue, right hand orange: in the camera views, the 3D view and the timeline."""
+
+
 def hex_to_rgb(color: str) -> tuple[float, float, float]:
     """``"#rrggbb"`` as RGB in [0, 1]."""
     value = color.lstrip("#")

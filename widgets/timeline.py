@@ -47,8 +47,16 @@ from PySide6.QtWidgets import QScrollBar, QWidget
 
 from pipeline.midi import Notes
 from pipeline.piano import is_black_pitch, pitch_name
+from widgets import palette
 
-__all__ = ["Timeline", "column_density", "column_maxima", "format_time", "nice_step"]
+__all__ = [
+    "Timeline",
+    "column_density",
+    "column_maxima",
+    "format_time",
+    "marker_levels",
+    "nice_step",
+]
 
 GUTTER_W = 112
 RULER_H = 36
@@ -80,11 +88,13 @@ PLAYHEAD_TEXT = QColor("#1d2025")
 ENVELOPE = QColor("#4fc3a1")
 NOTE_DEFAULT = QColor("#6fa8e8")
 #: Notes coloured by hand: 0 = left, 1 = right (the contract's hand order).
-HAND_COLORS = (QColor("#5aa9e6"), QColor("#f0875a"))
+HAND_COLORS = tuple(QColor(color) for color in palette.HAND_COLORS)
 #: Notes coloured by MIDI track or channel when the file has several.
 GROUP_COLORS = tuple(
     QColor(c) for c in ("#6fa8e8", "#f0875a", "#8fd16a", "#c490e4", "#e8c65a", "#5ad1d1")
 )
+#: The height of a dense marker lane's typical column (see :func:`marker_levels`).
+DENSE_FLOOR = 0.2
 MARKER_COLORS = tuple(QColor(c) for c in ("#e5534b", "#b083f0", "#e8a23c", "#57ab5a", "#39c5cf"))
 
 #: Ruler steps (s) and frame steps to choose from, finest first.
@@ -206,6 +216,29 @@ def column_density(
     column = np.floor((times_s - t0_s) / dt_s).astype(np.int64)
     keep = (column >= 0) & (column < n)
     return np.bincount(column[keep], weights=weights[keep], minlength=n).astype(np.float64)
+
+
+def marker_levels(density: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(n,) heights in [0, 1] of a marker lane's columns from their ``density`` (n,).
+
+    A sparse lane (markers in at most half of the columns) goes by the square root of the
+    density, so that single markers stay visible next to dense clusters. A dense lane, such as
+    the rejections of a session that rejects a few detections in every frame, would then be a
+    solid bar: there the columns rise by how far they exceed the lane's median, above a low
+    floor, so that the frames with unusually many markers stand out.
+    """
+    occupied = density > 0
+    levels = np.zeros_like(density, dtype=np.float64)
+    if not occupied.any():
+        return levels
+    peak = density.max()
+    if occupied.mean() <= 0.5:
+        levels[occupied] = np.sqrt(density[occupied] / peak)
+        return levels
+    typical = np.median(density[occupied])
+    excess = np.clip((density - typical) / max(peak - typical, 1e-12), 0.0, 1.0)
+    levels[occupied] = DENSE_FLOOR + (1.0 - DENSE_FLOOR) * excess[occupied]
+    return levels
 
 
 # --------------------------------------------------------------------------------------------
@@ -956,9 +989,7 @@ class Timeline(QWidget):
         columns = np.flatnonzero(density > 0)
         if not len(columns):
             return
-        # Heights by the square root of the density, so single markers stay visible next to
-        # dense clusters; the strongest column fills the lane.
-        level = np.sqrt(density[columns] / density[columns].max())
+        level = marker_levels(density)[columns]
         height = rect.height() - 3
         painter.save()
         for bucket in range(1, 5):

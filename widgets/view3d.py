@@ -39,7 +39,7 @@ from vtkmodules.vtkRenderingCore import vtkGlyph3DMapper
 from pipeline.calibration import Calibration, Camera
 from pipeline.metrics import FINGERTIP_JOINTS, motion_pressed_keys
 from pipeline.piano import GRAND, KEY_COUNT, PianoGeometry
-from widgets.palette import FINGER_COLORS, hex_to_rgb
+from widgets.palette import FINGER_COLORS, HAND_COLORS, hex_to_rgb
 from widgets.piano_scene import CASE_RGB, SKIN_RGB, KeyboardMesh, case_mesh, hand_mesh
 
 __all__ = [
@@ -60,7 +60,7 @@ FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")
 FINGER_RGB = tuple(hex_to_rgb(color) for color in FINGER_COLORS)
 """Colour of each finger's fingertip and trail, thumb to pinky (RGB in [0, 1])."""
 
-HAND_RGB = ((0.36, 0.62, 0.98), (0.98, 0.50, 0.42))
+HAND_RGB = tuple(hex_to_rgb(color) for color in HAND_COLORS)
 """Colour of the left (0) and right (1) skeleton (RGB in [0, 1])."""
 
 BONES = (

@@ -121,8 +121,8 @@ def test_the_menus_hold_every_action(window_on, tmp_path):
     assert "Import a FürElise Piece…" in menus["File"]
     assert menus["Edit"][:2] == ["Undo", "Redo"]
     pipeline = [text.split("  ")[0] for text in menus["Pipeline"]]
-    for name in ("Auto-sync", "Detect Keypoints…", "Triangulate", "Filter", "Fit Hands",
-                 "Refine with MIDI (IK)", "Evaluate", "Run All"):  # fmt: skip
+    for name in ("Auto-sync", "Detect Keypoints…", "Import Keypoints…", "Triangulate", "Filter",
+                 "Fit Hands", "Refine with MIDI (IK)", "Evaluate", "Run All"):  # fmt: skip
         assert name in pipeline
     assert "Timeline" in menus["View"] and "3D View" in menus["View"]
 
@@ -312,14 +312,12 @@ def test_each_job_action_can_be_cancelled(window_on, qtbot, processed_copy, name
 def test_auto_sync_and_detect_can_be_cancelled(
     window_on, qtbot, small_video_session, tmp_path, monkeypatch
 ):
-    from PySide6.QtWidgets import QFileDialog
-
     from tests.pipeline.test_detect import frame_model
 
     folder = tmp_path / "video"
     shutil.copytree(small_video_session, folder)
     model = frame_model(tmp_path / "hands.onnx")
-    monkeypatch.setattr(QFileDialog, "getOpenFileName", lambda *args, **kw: (str(model), ""))
+    accept_dialogs(monkeypatch, lambda d: d.model_field.edit.setText(str(model)))
     window = window_on(folder)
     keypoints = (folder / "keypoints2d.npz").read_bytes()
     offsets = dict(window.document.offsets.camera_offsets)
@@ -334,23 +332,36 @@ def test_auto_sync_and_detect_can_be_cancelled(
     assert window.document.undo_stack.count() == 0
 
 
+def accept_dialogs(monkeypatch, fill) -> list:
+    """Let ``fill(dialog)`` make the choices of the next dialogs, then press OK (if enabled)."""
+    from app import dialogs
+
+    seen = []
+
+    def accepted(dialog):
+        fill(dialog)
+        seen.append(dialog)
+        return dialog.ok_enabled
+
+    monkeypatch.setattr(dialogs, "accepted", accepted)
+    return seen
+
+
 def test_the_detect_action_runs_a_model_on_the_videos(
     window_on, qtbot, small_video_session, tmp_path, monkeypatch
 ):
-    from PySide6.QtWidgets import QFileDialog
+    import json
 
     from tests.pipeline.test_detect import frame_model
 
     folder = tmp_path / "video"
     shutil.copytree(small_video_session, folder)
-    import json
-
     (folder / "keypoints2d.npz").unlink()
     data = json.loads((folder / "session.json").read_text())
     del data["keypoints2d"]  # a session not detected yet
     (folder / "session.json").write_text(json.dumps(data))
     model = frame_model(tmp_path / "hands.onnx")
-    monkeypatch.setattr(QFileDialog, "getOpenFileName", lambda *args, **kw: (str(model), ""))
+    accept_dialogs(monkeypatch, lambda d: d.model_field.edit.setText(str(model)))
     window = window_on(folder)
     _, status, message = run_action(qtbot, window, window.detect_action)
     assert status == "done", message
@@ -359,6 +370,79 @@ def test_the_detect_action_runs_a_model_on_the_videos(
     assert window.data.keypoints is not None
     assert set(window.data.keypoints) == set(window.document.cameras)
     assert json.loads((folder / "session.json").read_text())["keypoints2d"] == "keypoints2d.npz"
+    assert window.settings.value("detect/model") == str(model)  # offered again next time
+
+
+def test_detecting_in_some_cameras_keeps_the_others(
+    window_on, qtbot, small_video_session, tmp_path, monkeypatch
+):
+    from tests.pipeline.test_detect import frame_model
+
+    folder = tmp_path / "video"
+    shutil.copytree(small_video_session, folder)
+    before = dict(np.load(folder / "keypoints2d.npz"))
+    model = frame_model(tmp_path / "hands.onnx")
+
+    def choose(dialog):
+        dialog.model_field.edit.setText(str(model))
+        for camera, box in dialog.camera_boxes.items():
+            box.setChecked(camera == "cam1")
+
+    accept_dialogs(monkeypatch, choose)
+    window = window_on(folder)
+    _, status, message = run_action(qtbot, window, window.detect_action)
+    assert status == "done", message
+    assert "of 1 cameras" in message
+    after = dict(np.load(folder / "keypoints2d.npz"))
+    for camera in window.document.cameras:
+        same = np.array_equal(after[f"{camera}/xy"], before[f"{camera}/xy"], equal_nan=True)
+        assert same == (camera != "cam1"), camera
+
+
+def test_the_import_action_reads_another_tools_keypoints(
+    window_on, qtbot, small_video_session, tmp_path, monkeypatch
+):
+    folder = tmp_path / "video"
+    shutil.copytree(small_video_session, folder)
+    before = dict(np.load(folder / "keypoints2d.npz"))
+    # cam2's keypoints as a HaMeR-style (F, 42, 3) array of x, y, score, one pixel to the right.
+    xy, score = before["cam2/xy"] + [1.0, 0.0], before["cam2/score"]
+    array = np.concatenate([xy, score[..., None]], axis=-1).reshape(len(xy), 42, 3)
+    np.save(tmp_path / "cam2.npy", array)
+
+    def choose(dialog):
+        dialog.format_box.setCurrentIndex(dialog.format_box.findData("array"))
+        dialog.source_fields["cam2"].edit.setText(str(tmp_path / "cam2.npy"))
+
+    accept_dialogs(monkeypatch, choose)
+    window = window_on(folder)
+    _, status, message = run_action(qtbot, window, window.import_keypoints_action)
+    assert status == "done", message
+    assert "Imported keypoints" in message
+    after = dict(np.load(folder / "keypoints2d.npz"))
+    np.testing.assert_allclose(after["cam2/xy"], xy, equal_nan=True)
+    np.testing.assert_array_equal(after["cam0/xy"], before["cam0/xy"])
+    shown = window.data.keypoints["cam2"].xy
+    np.testing.assert_allclose(shown, xy, equal_nan=True)  # the views show the new keypoints
+
+
+def test_a_bad_keypoint_file_is_one_line_and_changes_nothing(
+    window_on, qtbot, small_video_session, tmp_path, monkeypatch
+):
+    folder = tmp_path / "video"
+    shutil.copytree(small_video_session, folder)
+    before = (folder / "keypoints2d.npz").read_bytes()
+    (tmp_path / "hands.json").write_text("[{not json")
+
+    def choose(dialog):
+        dialog.source_fields["cam0"].edit.setText(str(tmp_path / "hands.json"))
+
+    accept_dialogs(monkeypatch, choose)
+    window = window_on(folder)
+    _, status, message = run_action(qtbot, window, window.import_keypoints_action)
+    assert status == "failed"
+    assert "hands.json" in message and "\n" not in message
+    assert (folder / "keypoints2d.npz").read_bytes() == before
 
 
 def test_auto_sync_finds_the_offsets_and_is_one_undo(

@@ -19,6 +19,7 @@ from widgets.timeline import (
     column_density,
     column_maxima,
     format_time,
+    marker_levels,
 )
 
 FPS = 60.0
@@ -303,6 +304,23 @@ def test_column_density_sums_weights_per_column():
     assert column_density(times, weights, 0.0, 0.1, 10).tolist() == [
         3.0, 0.5, 0, 0, 0, 0, 0, 0, 0, 1.0,
     ]  # fmt: skip
+
+
+def test_a_sparse_marker_lane_keeps_single_markers_visible():
+    density = np.zeros(100)
+    density[[10, 50]] = [1.0, 16.0]
+    levels = marker_levels(density)
+    assert levels[50] == 1.0 and levels[10] == pytest.approx(0.25)  # square root of 1/16
+    assert np.count_nonzero(levels) == 2
+
+
+def test_a_dense_marker_lane_shows_where_markers_exceed_the_usual():
+    # A few rejections in every column and a burst: the burst stands out, not a solid bar.
+    density = np.random.default_rng(0).poisson(8.0, 400).astype(float) + 1.0
+    density[200:204] = 40.0
+    levels = marker_levels(density)
+    assert np.all(levels[200:204] == 1.0)
+    assert np.median(levels) < 0.3 and np.all(levels > 0)
 
 
 @pytest.mark.parametrize(
