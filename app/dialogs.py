@@ -95,6 +95,7 @@ class _FormDialog(QDialog):
     def __init__(self, title: str, parent: QWidget | None) -> None:
         super().__init__(parent)
         self.setWindowTitle(title)
+        self.setMinimumWidth(560)
         self.layout_ = QVBoxLayout(self)
         self.problem_label = QLabel()
         self.problem_label.setWordWrap(True)
@@ -161,8 +162,10 @@ class DetectDialog(_FormDialog):
             "Choose a whole-frame hand detector", "ONNX models (*.onnx)"
         )
         self.detector_field.edit.setText(detector)
-        self.detector_field.edit.setPlaceholderText(
-            "optional: for a crop model, finds the hands where tracking loses them"
+        self.detector_field.edit.setPlaceholderText("optional, for a crop model (.onnx)")
+        self.detector_field.setToolTip(
+            "A whole-frame hand detector finds the hands where tracking them from the previous "
+            "frame's keypoints loses them"
         )
         self.device_box = QComboBox()
         for label, device in DEVICES:
@@ -261,9 +264,12 @@ class ImportKeypointsDialog(_FormDialog):
         chosen = {camera: f.path for camera, f in self.source_fields.items() if f.path}
         if not chosen:
             return "Give the keypoint file of at least one camera."
+        folders = self.format_box.currentData() == "openpose"
         for path in chosen.values():
             if not Path(path).exists():
                 return f"{path}: no such file or folder."
+            if Path(path).is_dir() and not folders:
+                return f"{path} is a folder: this format is read from a file."
         if not self.has_keypoints and len(chosen) < len(self.source_fields):
             missing = [camera for camera in self.source_fields if camera not in chosen]
             return f"The session has no keypoints yet: give {', '.join(missing)} too."

@@ -77,6 +77,10 @@ def test_import_of_some_cameras_keeps_the_others(qtbot, tmp_path):
     assert dialog.ok_enabled
     dialog.source_fields["cam2"].edit.setText(str(tmp_path / "missing.npy"))
     assert not dialog.ok_enabled and "no such file" in dialog.problem_label.text()
+    dialog.source_fields["cam2"].edit.setText(str(tmp_path))
+    assert not dialog.ok_enabled and "is a folder" in dialog.problem_label.text()
+    dialog.format_box.setCurrentIndex(dialog.format_box.findData("openpose"))
+    assert dialog.ok_enabled  # an OpenPose camera is a folder of per-frame files
 
 
 def test_import_format_sets_the_handedness_and_the_kind_of_path(qtbot):
