@@ -651,9 +651,19 @@ class MainWindow(QMainWindow):
                 self.scene3d.set_motion(None)
             else:
                 self.scene3d.set_motion(motion.joints, motion.pressed, self.document.session.fps)
+                self._show_hand_meshes()
         self._update_fingering()
         if motion is not None and motion.stage == "ik":
             self._mark_ik_corrections()
+
+    def _show_hand_meshes(self) -> None:
+        """The fitted hands as meshes, in the style the user last chose (mesh at first)."""
+        had_meshes = self.scene3d.toggle_actions["mesh"].isEnabled()
+        style = self.scene3d.hand_style if had_meshes else "mesh"
+        meshes = self.data.hand_meshes()
+        self.scene3d.set_hand_meshes(meshes, None if meshes is None else meshes.faces)
+        if meshes is not None:
+            self.scene3d.set_hand_style(style)
 
     def _mark_ik_corrections(self) -> None:
         from pipeline.results import result_path

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from PySide6.QtCore import QObject, Signal
 
 from app.document import SessionDocument
+from app.hand_meshes import FittedHandMeshes
 from pipeline.errors import InputError
 from pipeline.metrics import motion_pressed_keys
 from pipeline.process import stage_status
@@ -212,6 +213,22 @@ class SessionData(QObject):
                 return Motion(joints, motion_pressed_keys(joints), stage)
             self.warning.emit(f"{path}: joints of shape {joints.shape}, expected (F, 2, 21, 3)")
         return None
+
+    def hand_meshes(self) -> FittedHandMeshes | None:
+        """The skinned meshes of the motion, when it is a fit (IK or Fit Hands), else ``None``."""
+        motion = self.motion
+        if motion is None or motion.stage not in ("ik", "fit"):
+            return None
+        path = result_path(self.document.root, motion.stage)
+        try:
+            meshes = FittedHandMeshes.from_result(path)
+        except (OSError, ValueError, KeyError, EOFError) as error:
+            self.warning.emit(f"{path}: no hand meshes ({error})")
+            return None
+        if len(meshes) != len(motion.joints):
+            self.warning.emit(f"{path}: no hand meshes (parameters and joints differ in length)")
+            return None
+        return meshes
 
     def statuses(self) -> dict[str, str]:
         """Stage -> ``"missing"``, ``"stale"`` or ``"fresh"`` for the document as edited."""

@@ -237,6 +237,14 @@ class _DecodeWorker(threading.Thread):
     # -- the thread --------------------------------------------------------------------------
 
     def run(self) -> None:
+        try:
+            self._decode_until_stopped()
+        except RuntimeError:
+            # The relay was deleted with its owner (the application is going away without
+            # stopping the source): there is nobody left to tell.
+            return
+
+    def _decode_until_stopped(self) -> None:
         reader = self._open()
         try:
             while (job := self._next_job()) is not None:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import pyvista as pv
@@ -48,6 +49,7 @@ __all__ = [
     "FINGER_RGB",
     "HAND_RGB",
     "PRESETS",
+    "HandMeshFrames",
     "Scene3D",
     "bone_cells",
     "frustum_polydata",
@@ -449,6 +451,19 @@ class _SkeletonLayer:
                 actor.SetVisibility(on)
 
 
+@runtime_checkable
+class HandMeshFrames(Protocol):
+    """Skinned hand meshes made one frame at a time: ``shape`` is (F, 2, V, 3) and
+    ``frames[f]`` the (2, V, 3) vertices of frame ``f`` in metres."""
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]: ...
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, frame: int) -> NDArray[np.float32]: ...
+
+
 class _HandMeshLayer:
     """Both hands as skinned meshes, moved to the current frame's vertices."""
 
@@ -460,7 +475,9 @@ class _HandMeshLayer:
         self.shown = False
 
     def set_meshes(
-        self, verts: NDArray[np.float32] | None, faces: Sequence[NDArray[np.int64]]
+        self,
+        verts: NDArray[np.float32] | HandMeshFrames | None,
+        faces: Sequence[NDArray[np.int64]],
     ) -> None:
         """Keep ``verts`` (F, 2, V, 3); (re)build the two meshes when the topology changes."""
         self.verts = verts
@@ -495,8 +512,9 @@ class _HandMeshLayer:
         if self.verts is None or not self.shown:
             self._set_actors_visible(False)
             return
+        frame_verts = self.verts[frame]
         for hand, mesh in enumerate(self.meshes):
-            verts = self.verts[frame, hand]
+            verts = frame_verts[hand]
             finite = bool(np.isfinite(verts).all())
             if finite:
                 mesh.points[:] = verts
@@ -828,7 +846,9 @@ class Scene3D(QWidget):
         ----------
         verts
             (F, 2, V, 3) vertex positions in metres, F as in :meth:`set_motion`; a hand whose
-            vertices hold a NaN in a frame is hidden there.
+            vertices hold a NaN in a frame is hidden there. Either an array or a
+            :class:`HandMeshFrames` that poses each frame when it is shown (a long piece's
+            meshes would not fit in memory at once).
         faces
             (T, 3) triangles shared by both hands, or a pair of (T, 3) arrays (left, right).
 
@@ -840,8 +860,9 @@ class Scene3D(QWidget):
             self._set_mesh_available(False)
             self.set_hand_style("skeleton")
             return
-        verts = np.asarray(verts, dtype=np.float32)
-        if verts.ndim != 4 or verts.shape[1] != 2 or verts.shape[3] != 3:
+        if isinstance(verts, np.ndarray) or not isinstance(verts, HandMeshFrames):
+            verts = np.asarray(verts, dtype=np.float32)
+        if len(verts.shape) != 4 or verts.shape[1] != 2 or verts.shape[3] != 3:
             raise ValueError(f"verts must have shape (F, 2, V, 3), got {verts.shape}")
         if verts.shape[0] != self.frame_count:
             raise ValueError(

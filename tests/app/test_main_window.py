@@ -161,6 +161,20 @@ def test_a_frame_change_reaches_every_view(window_on, qtbot, processed_copy):
     assert overlay is not None and (overlay.state > 0).any()
 
 
+def test_the_3d_view_shows_the_fitted_hands_as_meshes(window_on, qtbot, processed_copy):
+    window = window_on(processed_copy)
+    scene = window.scene3d
+    assert scene.hand_style == "mesh"
+    window.playback.set_frame(60)
+    qtbot.waitUntil(lambda: scene.frame == 60, timeout=2000)
+    points = np.asarray(scene.hand_meshes[1].points)
+    wrist = window.data.motion.joints[60, 1, 0]
+    assert np.linalg.norm(points.mean(axis=0) - wrist) < 0.1  # the right hand's mesh is there
+    scene.set_hand_style("skeleton")
+    window.data.reload_results()  # a stage finished: the user's choice of style stays
+    assert scene.hand_style == "skeleton"
+
+
 # ----------------------------------------------------------------------------------------------
 # Editing
 

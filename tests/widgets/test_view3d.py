@@ -288,6 +288,36 @@ def test_hand_meshes_follow_the_frames_and_switch_with_the_skeleton(scene):
     assert not scene.toggle_actions["mesh"].isEnabled()
 
 
+class LazyMeshes:
+    """Meshes made when a frame is asked for (as the application poses fitted hands)."""
+
+    def __init__(self, verts):
+        self.verts = verts
+        self.shape = verts.shape
+        self.asked: list[int] = []
+
+    def __len__(self):
+        return len(self.verts)
+
+    def __getitem__(self, frame):
+        self.asked.append(frame)
+        return self.verts[frame]
+
+
+def test_hand_meshes_may_be_made_frame_by_frame(scene):
+    joints = synthetic_joints()
+    scene.set_motion(joints)
+    tetra = np.array([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0], [0, 0, 0.02]], dtype=float)
+    faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    lazy = LazyMeshes((tetra[None, None] + joints[:, :, :1]).astype(np.float32))
+    scene.set_hand_meshes(lazy, faces)
+    scene.set_frame(7)
+    assert lazy.asked[-1] == 7 and 3 not in lazy.asked  # only the frames shown are made
+    np.testing.assert_allclose(scene.hand_meshes[0].points, lazy.verts[7, 0], rtol=1e-6)
+    with pytest.raises(ValueError, match="frames"):
+        scene.set_hand_meshes(LazyMeshes(lazy.verts[:5]), faces)
+
+
 def test_close_releases_the_plotter(qtbot):
     if QGuiApplication.platformName() in ("offscreen", "minimal"):
         pytest.fail("Scene3D needs an OpenGL window: run the tests under scripts/with_display.sh")
