@@ -95,7 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     piece.set_defaults(handler=_import_piece)
 
     process = commands.add_parser("process", help="run pipeline stages headless")
-    process.add_argument("session")
+    process.add_argument("session", nargs="+",
+                         help="the session folder; several make a batch, which goes on past a "
+                              "session it cannot process and exits 2 at the end if there was one")
     process.add_argument("--stages", default="sync,triangulate,filter,fit,ik",
                          help="comma-separated stages to run, in pipeline order")
     process.add_argument("--force", action="store_true",
@@ -296,14 +298,29 @@ def _process(args: argparse.Namespace) -> int:
     from pipeline.progress import Progress
 
     stages = parse_stages(args.stages)
+    batch = len(args.session) > 1
+    failed = []
+    for path in args.session:
+        name = f"process {path}" if batch else "process"
 
-    def report(outcome) -> None:
-        for line in describe([outcome]):
-            print(f"process: {line}", file=sys.stderr)
+        def report(outcome, name=name) -> None:
+            for line in describe([outcome]):
+                print(f"{name}: {line}", file=sys.stderr)
 
-    process_session(args.session, stages, force=args.force,
-                    progress=Progress(_StderrProgress("process", step=0.1)), report=report)
-    return EXIT_OK
+        try:
+            process_session(path, stages, force=args.force,
+                            progress=Progress(_StderrProgress(name, step=0.1)), report=report)
+        except InputError as error:
+            if not batch:
+                raise
+            print(f"main.py process: {error}", file=sys.stderr)
+            failed.append(path)
+    if batch:
+        done = len(args.session) - len(failed)
+        tail = f"; not processed: {', '.join(failed)}" if failed else ""
+        print(f"main.py process: {done} of {len(args.session)} sessions processed{tail}",
+              file=sys.stderr)
+    return EXIT_BAD_INPUT if failed else EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:

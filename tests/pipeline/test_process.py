@@ -106,6 +106,21 @@ def test_the_command_runs_and_reports_on_stderr(processed):
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
 
 
+def test_a_batch_goes_on_past_a_session_it_cannot_process(small_synthetic_session, tmp_path):
+    good, bad = tmp_path / "good", tmp_path / "bad"
+    shutil.copytree(small_synthetic_session, good)
+    shutil.copytree(small_synthetic_session, bad)
+    (bad / "performance.mid").write_bytes(b"not a MIDI file")
+    result = run_main("process", str(bad), str(good), "--stages", "triangulate")
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert sum("performance.mid: not a MIDI file" in line for line in lines) == 1
+    assert f"process {good}: triangulate: ran" in result.stderr
+    assert lines[-1] == f"main.py process: 1 of 2 sessions processed; not processed: {bad}"
+    assert result_path(good, "triangulate").is_file()
+    assert not result_path(bad, "triangulate").exists()
+
+
 def test_stage_status_follows_the_edited_capture(processed, tmp_path):
     import copy as copying
     import dataclasses
