@@ -51,6 +51,8 @@ from widgets.timeline import Timeline
 
 APP_NAME = "FürElise Studio"
 AUTOSAVE_INTERVAL_MS = 30_000
+#: The fingering is read again this long after the MIDI offset last changed.
+FINGERING_DELAY_MS = 200
 MAX_RECENT = 8
 STATUS_MARKS = {"fresh": "✓", "stale": "stale", "missing": "–"}
 
@@ -92,6 +94,11 @@ class MainWindow(QMainWindow):
         self._scene_frame = 0
         self._scene_timer = QTimer(self, singleShot=True, interval=0)
         self._scene_timer.timeout.connect(self._render_scene)
+        # The fingering of the notes as they lie now (None: no motion to read it from).
+        self.fingering = None
+        self._fingering_offset_s: float | None = None
+        self._fingering_timer = QTimer(self, singleShot=True, interval=FINGERING_DELAY_MS)
+        self._fingering_timer.timeout.connect(self._update_fingering)
         self._autosave_timer = QTimer(self, interval=AUTOSAVE_INTERVAL_MS)
         self._autosave_timer.timeout.connect(self.autosave)
         self._autosave_timer.start()
@@ -313,6 +320,7 @@ class MainWindow(QMainWindow):
     def set_capture(self, capture: Capture | None) -> None:
         """Show ``capture`` (or nothing) in every view; a recovered autosave is offered."""
         self._close_session()
+        self._fingering_offset_s = None
         if capture is not None:
             self.document = SessionDocument(capture, self)
             self.data = SessionData(self.document, self)
@@ -598,12 +606,19 @@ class MainWindow(QMainWindow):
         self.timeline.set_midi_offset(offsets.midi_offset_s)
         self.timeline.set_camera_offsets(offsets.camera_offsets)
         self.summary.set_capture(self.document.capture)
-        if hasattr(self.fingering_view, "set_notes"):
-            self.fingering_view.set_notes(
-                self.document.capture.performance.notes, offsets.midi_offset_s
-            )
+        if self._fingering_offset_s != offsets.midi_offset_s:
+            self._midi_offset_changed(offsets.midi_offset_s)
         self._update_stage_label()
         self.show_frame(self.playback.frame)
+
+    def _midi_offset_changed(self, midi_offset_s: float) -> None:
+        """The notes move on the timeline, so each note's finger is read from the motion again
+        (once the offset stops changing: a nudge comes as a stream of changes)."""
+        self._fingering_offset_s = midi_offset_s
+        if hasattr(self.fingering_view, "set_notes"):
+            notes = self.document.capture.performance.notes
+            self.fingering_view.set_notes(notes, midi_offset_s)
+        self._fingering_timer.start()
 
     def _triangulation_changed(self, frames) -> None:
         data = self.data
@@ -683,9 +698,13 @@ class MainWindow(QMainWindow):
             return
         from pipeline.fingering_analysis import fingering_from_motion, fingering_statistics
 
+        self._fingering_timer.stop()
+        if self.data is None:
+            return
         motion, document = self.data.motion, self.document
         notes = document.capture.performance.notes
         if motion is None:
+            self.fingering = None
             self.fingering_view.set_fingering(None)
             return
         fingering = fingering_from_motion(
@@ -929,7 +948,7 @@ class MainWindow(QMainWindow):
         return self.open_session(folder)
 
     def export_pig(self, path: str | None = None) -> bool:
-        if self.document is None or getattr(self, "fingering", None) is None:
+        if self.document is None or self.fingering is None:
             QMessageBox.information(self, "Export fingering", "There is no motion to read the "
                                     "fingering from yet: run the pipeline first.")
             return False

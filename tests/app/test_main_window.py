@@ -506,6 +506,24 @@ def test_export_pig_writes_the_fingering(window_on, processed_copy, tmp_path):
     assert (np.abs(pig.pig_finger) <= 5).all() and (pig.pig_finger != 0).mean() > 0.9
 
 
+def test_the_fingering_follows_the_midi_offset(window_on, qtbot, processed_copy):
+    from pipeline.fingering_analysis import fingering_from_motion
+
+    window = window_on(processed_copy)
+    document, view = window.document, window.fingering_view
+    assert window.fingering is not None and view._fingering is window.fingering
+    document.set_camera_offset("cam1", document.offsets.camera_offsets["cam1"] + 1)
+    assert view._fingering is window.fingering  # a camera's offset does not move the notes
+    offset = document.offsets.midi_offset_s + 0.25
+    document.set_midi_offset(offset)
+    assert view._fingering is None  # the notes moved: their fingers are not known yet
+    qtbot.waitUntil(lambda: view._fingering is not None, timeout=3000)
+    motion, notes = window.data.motion, document.capture.performance.notes
+    expected = fingering_from_motion(motion.joints, notes, document.session.fps, offset)
+    np.testing.assert_array_equal(window.fingering.finger, expected.finger)
+    np.testing.assert_array_equal(window.fingering.hand, expected.hand)
+
+
 def test_export_joints_as_csv(window_on, processed_copy, tmp_path):
     window = window_on(processed_copy)
     target = tmp_path / "joints.csv"
