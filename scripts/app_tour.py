@@ -99,9 +99,9 @@ def main(session: str, out_dir: str) -> None:
         window.docks["RANSAC Inspector"].raise_()
         inspector = window.ransac_inspector
         inspector.table.setFocus()
-        index = inspector.proxy.index(0, 0)
+        index = inspector.model.index(0, 0)
         inspector.table.setCurrentIndex(index)
-        detection = inspector.model.detection(inspector.proxy.mapToSource(index).row())
+        detection = inspector.model.detection(index.row())
         camera = window.document.cameras[detection.camera]
         inspector.goTo.emit(detection.frame, camera, detection.hand, detection.joint)
         print(f"   worst: {camera} frame {detection.frame} hand {detection.hand} joint "

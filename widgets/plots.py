@@ -50,6 +50,8 @@ __all__ = [
 ]
 
 #: Colours of successive series (bars, legend entries): distinct, calm, readable on white.
+#: At most this many values (an even sample) choose a histogram's automatic bin width.
+BIN_SAMPLE = 100_000
 SERIES_COLOURS = ("#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860", "#da8bc3")
 
 #: Colour maps as anchor colours from the low end to the high end, interpolated linearly.
@@ -692,7 +694,11 @@ class Histogram(_PlotWidget):
         if bins is not None:
             return np.linspace(low, high, int(bins) + 1)
         inside = finite[(finite >= low) & (finite <= high)]
-        auto = np.histogram_bin_edges(inside if inside.size else finite, bins="auto")
+        # The bin width is a statistic of the data: a sample of it chooses it as well (the
+        # estimate sorts, which for the millions of a long session takes seconds).
+        sample = inside if inside.size else finite
+        sample = sample[:: max(1, sample.size // BIN_SAMPLE)]
+        auto = np.histogram_bin_edges(sample, bins="auto")
         count = int(np.clip(len(auto) - 1, 8, self._max_bins))
         step = _tick_step((high - low) / count)
         first = math.floor(low / step + 1e-9) * step

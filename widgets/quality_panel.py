@@ -33,7 +33,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from widgets.plots import BarChart, Histogram, nice_ticks
+from widgets.plots import BIN_SAMPLE, BarChart, Histogram, nice_ticks
 
 __all__ = ["MPJPE_STAGES", "QualityPanel", "report_summary"]
 
@@ -265,7 +265,8 @@ class QualityPanel(QWidget):
             return
         # Gross outliers reach hundreds of pixels and can be several percent of the detections:
         # cover the bulk and well past the threshold, and let the histogram note the rest.
-        high = max(1.5 * float(np.quantile(finite, 0.95)), *(4.0 * t for t in markers))
+        bulk = float(np.quantile(finite[:: max(1, finite.size // BIN_SAMPLE)], 0.95))
+        high = max(1.5 * bulk, *(4.0 * t for t in markers))
         low = min(0.0, float(finite.min()))
         high = float(nice_ticks(low, max(high, low + 1.0), 6)[-1])
         self.reprojection_histogram.set_data(finite, value_range=(low, high))

@@ -14,9 +14,9 @@ Going to a detection (activating a table row, clicking a heat-map cell) emits
 forced out is counted apart ("forced out"), not as a RANSAC rejection.
 
 The table holds one row per rejected or overridden detection (a long session has hundreds of
-thousands): the model serves them from numpy arrays, the proxy filters them with a numpy mask
-and sorts them by reordering the model with numpy (Qt's own sort would call back into Python
-for every comparison).
+thousands): the model serves them from numpy arrays and filters and sorts them with numpy (a
+QSortFilterProxyModel would call back into Python for every row, and Qt's own sort for every
+comparison: seconds for a ten-minute session).
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ from PySide6.QtCore import (
     QAbstractTableModel,
     QModelIndex,
     QPersistentModelIndex,
-    QSortFilterProxyModel,
     Qt,
     Signal,
 )
@@ -64,7 +63,6 @@ __all__ = [
     "Detection",
     "DetectionRows",
     "RansacInspector",
-    "RejectionFilterModel",
     "RejectionTableModel",
     "counts_per_bin",
     "rejection_shares",
@@ -149,10 +147,9 @@ class DetectionRows:
     """
 
     def __init__(self, mask: NDArray[np.bool_], reproj_error, score, forced_in, forced_out) -> None:
-        camera, frame, hand, joint = np.nonzero(mask)
-        order = np.lexsort((joint, hand, camera, frame))
-        self.camera, self.frame = camera[order], frame[order]
-        self.hand, self.joint = hand[order], joint[order]
+        # Frame-major, so that np.nonzero yields the canonical order without a sort.
+        frame, camera, hand, joint = np.nonzero(np.asarray(mask).transpose(1, 0, 2, 3))
+        self.camera, self.frame, self.hand, self.joint = camera, frame, hand, joint
         where = (self.camera, self.frame, self.hand, self.joint)
         self.finger = FINGER_OF_JOINT[self.joint]
         self.error = np.asarray(reproj_error)[where].astype(np.float64)
@@ -202,9 +199,12 @@ def _sorted_order(rows: DetectionRows, column: int, order: Qt.SortOrder) -> NDAr
 
 
 class RejectionTableModel(QAbstractTableModel):
-    """The rejected and overridden detections, one row each (see :data:`COLUMNS`).
+    """The rejected and overridden detections, one row each (see :data:`COLUMNS`), filtered and
+    sorted.
 
-    Serves every cell from numpy arrays; :meth:`sort` reorders the rows with numpy.
+    Serves every cell from numpy arrays; :meth:`sort` and :meth:`set_filters` choose the rows
+    with numpy too. The model's rows are those the filters let through, in the sort order; a
+    view never calls back into Python per row (a long session lists hundreds of thousands).
 
     Parameters
     ----------
@@ -219,12 +219,19 @@ class RejectionTableModel(QAbstractTableModel):
         self._cameras: tuple[str, ...] = ()
         self._fps = 1.0
         self._sort: tuple[int, Qt.SortOrder] = (-1, Qt.SortOrder.AscendingOrder)
+        self._filters: dict[str, Any] = {
+            "hand": None,
+            "finger": None,
+            "camera": None,
+            "min_error_px": 0.0,
+            "overridden_only": False,
+        }
 
     # Data -------------------------------------------------------------------------------------
 
     @property
     def rows(self) -> DetectionRows:
-        """The rows in canonical order (what :meth:`canonical_row` indexes)."""
+        """Every row in canonical order, filtered or not (what :meth:`canonical_row` indexes)."""
         return self._rows
 
     @property
@@ -232,15 +239,15 @@ class RejectionTableModel(QAbstractTableModel):
         return self._cameras
 
     def set_rows(self, rows: DetectionRows, cameras: Sequence[str], fps: float) -> None:
-        """Show ``rows`` (keeping the current sort order)."""
+        """Show ``rows`` (keeping the filters and the sort order)."""
         self.beginResetModel()
         self._rows, self._cameras, self._fps = rows, tuple(cameras), float(fps)
-        self._order = _sorted_order(rows, *self._sort)
+        self._order = self._chosen_order()
         self.endResetModel()
 
     @property
     def row_order(self) -> NDArray[np.intp]:
-        """``(N,)`` the canonical index of each model row (a new array after each sort)."""
+        """``(n,)`` the canonical index of each model row (a new array after each change)."""
         return self._order
 
     def canonical_row(self, row: int) -> int:
@@ -261,10 +268,26 @@ class RejectionTableModel(QAbstractTableModel):
             int(rows.override[i]),
         )
 
+    def filters(self) -> dict[str, Any]:
+        """The current filters: ``hand``, ``finger``, ``camera`` (indices or ``None`` for all),
+        ``min_error_px`` (float) and ``overridden_only`` (bool)."""
+        return dict(self._filters)
+
+    def set_filters(self, **filters: Any) -> None:
+        """Change some filters (keywords as in :meth:`filters`). The minimum error keeps rows
+        with an error at or above it; above 0 it also drops rows without an error."""
+        unknown = set(filters) - set(self._filters)
+        if unknown:
+            raise TypeError(f"unknown filters: {sorted(unknown)}")
+        if all(self._filters[name] == value for name, value in filters.items()):
+            return
+        self._filters.update(filters)
+        self._reorder()
+
     # Qt's model interface ---------------------------------------------------------------------
 
     def rowCount(self, parent: QModelIndex | QPersistentModelIndex = QModelIndex()) -> int:  # noqa: B008
-        return 0 if parent.isValid() else len(self._rows)
+        return 0 if parent.isValid() else len(self._order)
 
     def columnCount(self, parent: QModelIndex | QPersistentModelIndex = QModelIndex()) -> int:  # noqa: B008
         return 0 if parent.isValid() else len(COLUMNS)
@@ -317,85 +340,32 @@ class RejectionTableModel(QAbstractTableModel):
     def sort(self, column: int, order: Qt.SortOrder = Qt.SortOrder.AscendingOrder) -> None:
         """Reorder the rows by ``column`` (``-1``: canonical order), keeping persistent indexes."""
         self._sort = (int(column), Qt.SortOrder(order))
-        self.layoutAboutToBeChanged.emit()
-        persistent = self.persistentIndexList()
-        canonical = [int(self._order[index.row()]) for index in persistent]
-        self._order = _sorted_order(self._rows, *self._sort)
-        row_of = np.empty_like(self._order)
-        row_of[self._order] = np.arange(len(self._order))
-        moved = [
-            self.index(int(row_of[i]), index.column())
-            for i, index in zip(canonical, persistent, strict=True)
-        ]
-        self.changePersistentIndexList(persistent, moved)
-        self.layoutChanged.emit()
+        self._reorder()
 
     def sort_order(self) -> tuple[int, Qt.SortOrder]:
         """The ``(column, order)`` of the last :meth:`sort` (column ``-1``: unsorted)."""
         return self._sort
 
+    def _chosen_order(self) -> NDArray[np.intp]:
+        """The canonical indices of the rows the filters let through, in the sort order."""
+        order = _sorted_order(self._rows, *self._sort)
+        return order[_filter_mask(self._rows, self._filters)[order]]
 
-class RejectionFilterModel(QSortFilterProxyModel):
-    """Filters a :class:`RejectionTableModel` with a numpy mask; sorting reorders the model.
-
-    Each filter is ``None`` for "all". The minimum error keeps rows with an error at or above
-    it; above 0 it also drops rows without an error. A change of filters rebuilds the mapping
-    at once (a layout change) rather than removing rows range by range, which for scattered
-    rows would cost one signal per range.
-    """
-
-    def __init__(self, parent=None) -> None:
-        super().__init__(parent)
-        self._filters: dict[str, Any] = {
-            "hand": None,
-            "finger": None,
-            "camera": None,
-            "min_error_px": 0.0,
-            "overridden_only": False,
-        }
-        self._source: RejectionTableModel | None = None
-        self._mask: NDArray[np.bool_] | None = None  # by canonical row
-        self._mask_rows: DetectionRows | None = None
-        self._accepted: list[bool] = []  # by source row
-        self._accepted_order: NDArray[np.intp] | None = None
-
-    def setSourceModel(self, model: RejectionTableModel) -> None:
-        self._source = model
-        super().setSourceModel(model)
-
-    def filters(self) -> dict[str, Any]:
-        """The current filters: ``hand``, ``finger``, ``camera`` (indices or ``None``),
-        ``min_error_px`` (float) and ``overridden_only`` (bool)."""
-        return dict(self._filters)
-
-    def set_filters(self, **filters: Any) -> None:
-        """Change some filters (keywords as in :meth:`filters`) and refilter once."""
-        unknown = set(filters) - set(self._filters)
-        if unknown:
-            raise TypeError(f"unknown filters: {sorted(unknown)}")
-        if all(self._filters[name] == value for name, value in filters.items()):
-            return
-        self._filters.update(filters)
-        self._mask = self._accepted_order = None
-        self.invalidate()
-
-    def _canonical_mask(self) -> NDArray[np.bool_]:
-        rows = self._source.rows
-        if self._mask is None or self._mask_rows is not rows:
-            self._mask, self._mask_rows = _filter_mask(rows, self._filters), rows
-        return self._mask
-
-    def filterAcceptsRow(self, source_row: int, source_parent) -> bool:
-        # Called once per row on every refilter: one identity check, then a list look-up. The
-        # model makes a new order array whenever its rows or their order change.
-        if self._accepted_order is not self._source.row_order:
-            order = self._source.row_order
-            self._accepted, self._accepted_order = self._canonical_mask()[order].tolist(), order
-        return self._accepted[source_row]
-
-    def sort(self, column: int, order: Qt.SortOrder = Qt.SortOrder.AscendingOrder) -> None:
-        """Sort by reordering the source model with numpy (the proxy keeps its order)."""
-        self._source.sort(column, order)
+    def _reorder(self) -> None:
+        """Apply a new sort or filter as one layout change: persistent indexes (the selection)
+        follow their detection, or become invalid where it is filtered out."""
+        self.layoutAboutToBeChanged.emit()
+        persistent = self.persistentIndexList()
+        canonical = [int(self._order[index.row()]) for index in persistent]
+        self._order = self._chosen_order()
+        row_of = np.full(len(self._rows), -1, dtype=np.intp)
+        row_of[self._order] = np.arange(len(self._order))
+        moved = [
+            self.index(int(row_of[i]), index.column()) if row_of[i] >= 0 else QModelIndex()
+            for i, index in zip(canonical, persistent, strict=True)
+        ]
+        self.changePersistentIndexList(persistent, moved)
+        self.layoutChanged.emit()
 
 
 def _filter_mask(rows: DetectionRows, filters: dict[str, Any]) -> NDArray[np.bool_]:
@@ -480,8 +450,8 @@ class RansacInspector(QWidget):
         The :class:`~widgets.plots.HeatMap` of rejections per row and time bin.
     bin_seconds_box, rows_box
         The heat map's bin width (s) and rows ("Fingers" or "Joints").
-    table, model, proxy
-        The table view, its :class:`RejectionTableModel` and :class:`RejectionFilterModel`.
+    table, model
+        The table view and its :class:`RejectionTableModel`.
     hand_filter, finger_filter, camera_filter, min_error_box, overridden_only_box
         The table's filters.
     shown_label
@@ -509,8 +479,6 @@ class RansacInspector(QWidget):
         self.bin_seconds_box = QDoubleSpinBox()
         self.rows_box = QComboBox()
         self.model = RejectionTableModel(self)
-        self.proxy = RejectionFilterModel(self)
-        self.proxy.setSourceModel(self.model)
         self.table = QTableView()
         self.hand_filter = QComboBox()
         self.finger_filter = QComboBox()
@@ -543,7 +511,7 @@ class RansacInspector(QWidget):
 
     def _set_up_table(self) -> None:
         table = self.table
-        table.setModel(self.proxy)
+        table.setModel(self.model)
         table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
         table.setSelectionMode(QAbstractItemView.SelectionMode.SingleSelection)
         table.setEditTriggers(QAbstractItemView.EditTrigger.NoEditTriggers)
@@ -714,7 +682,7 @@ class RansacInspector(QWidget):
             self.camera_filter.addItem(name, index)
         self.camera_filter.setCurrentIndex(cameras.index(chosen) + 1 if chosen in cameras else 0)
         self.camera_filter.blockSignals(False)
-        self.proxy.set_filters(camera=self.camera_filter.currentData())
+        self.model.set_filters(camera=self.camera_filter.currentData())
 
     # Figures ----------------------------------------------------------------------------------
 
@@ -793,7 +761,7 @@ class RansacInspector(QWidget):
     # Table ------------------------------------------------------------------------------------
 
     def _apply_filters(self) -> None:
-        self.proxy.set_filters(
+        self.model.set_filters(
             hand=self.hand_filter.currentData(),
             finger=self.finger_filter.currentData(),
             camera=self.camera_filter.currentData(),
@@ -803,7 +771,7 @@ class RansacInspector(QWidget):
         self._update_shown()
 
     def _update_shown(self) -> None:
-        total, shown = self.model.rowCount(), self.proxy.rowCount()
+        total, shown = len(self.model.rows), self.model.rowCount()
         self.shown_label.setText(
             f"{shown:,} of {total:,} shown" if shown != total else f"{total:,} rows"
         )
@@ -811,7 +779,7 @@ class RansacInspector(QWidget):
     def _on_activated(self, index: QModelIndex) -> None:
         if not index.isValid():
             return
-        detection = self.model.detection(self.proxy.mapToSource(index).row())
+        detection = self.model.detection(index.row())
         self.goTo.emit(
             detection.frame, self._cameras[detection.camera], detection.hand, detection.joint
         )

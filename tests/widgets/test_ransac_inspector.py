@@ -80,15 +80,15 @@ def inspector(qtbot):
     return widget, data
 
 
-def proxy_column(widget: RansacInspector, column: int) -> list:
-    proxy = widget.proxy
-    return [proxy.index(row, column).data(SORT_ROLE) for row in range(proxy.rowCount())]
+def shown_column(widget: RansacInspector, column: int) -> list:
+    model = widget.model
+    return [model.index(row, column).data(SORT_ROLE) for row in range(model.rowCount())]
 
 
 def test_builds_from_a_bare_model_with_nothing_to_show(qtbot):
     widget = RansacInspector()
     qtbot.addWidget(widget)
-    assert widget.proxy.rowCount() == 0
+    assert widget.model.rowCount() == 0
     assert widget.rejected_count() == 0
     assert not widget.heatmap.has_data()
     assert "No detections" in widget.summary_label.text()
@@ -99,7 +99,7 @@ def test_counts_and_summary(inspector):
     widget, data = inspector
     rejected = data["detected"] & ~data["inliers"] & ~data["force_out"]
     assert widget.rejected_count() == np.count_nonzero(rejected)
-    assert widget.proxy.rowCount() == np.count_nonzero(listed(data))
+    assert widget.model.rowCount() == np.count_nonzero(listed(data))
     shares = rejected.sum(axis=(1, 2, 3)) / data["detected"].sum(axis=(1, 2, 3))
     assert widget.rejection_rates() == pytest.approx(dict(zip(CAMERAS, shares, strict=True)))
     text = widget.summary_label.text()
@@ -140,7 +140,7 @@ def test_each_filter_leaves_the_matching_rows(inspector, control, value, expecte
         getattr(widget, f"{control}_filter").setCurrentIndex(value)
     count = int(np.count_nonzero(expected(attributes)))
     assert 0 < count < len(camera)
-    assert widget.proxy.rowCount() == count
+    assert widget.model.rowCount() == count
     assert widget.shown_label.text() == f"{count:,} of {len(camera):,} shown"
 
 
@@ -150,8 +150,8 @@ def test_filters_combine(inspector):
     widget.camera_filter.setCurrentIndex(2)  # top
     widget.min_error_box.setValue(5.0)
     mask = listed(data)[1, :, 0] & (data["reproj_error"][1, :, 0] >= 5.0)
-    assert widget.proxy.rowCount() == np.count_nonzero(mask)
-    frames = proxy_column(widget, FRAME_COLUMN)
+    assert widget.model.rowCount() == np.count_nonzero(mask)
+    frames = shown_column(widget, FRAME_COLUMN)
     assert sorted(frames) == sorted(np.nonzero(mask)[0].tolist())
 
 
@@ -159,7 +159,7 @@ def test_filters_combine(inspector):
 def test_sorting_by_error_orders_the_rows_with_missing_errors_last(inspector, order):
     widget, data = inspector
     widget.table.sortByColumn(ERROR_COLUMN, order)
-    errors = np.array(proxy_column(widget, ERROR_COLUMN))
+    errors = np.array(shown_column(widget, ERROR_COLUMN))
     finite = errors[np.isfinite(errors)]
     assert np.isnan(errors[len(finite) :]).all() and len(finite) < len(errors)
     step = np.diff(finite)
@@ -172,9 +172,9 @@ def test_sorting_keeps_working_under_a_filter(inspector):
     widget, _ = inspector
     widget.camera_filter.setCurrentIndex(3)
     widget.table.sortByColumn(FRAME_COLUMN, Qt.SortOrder.DescendingOrder)
-    frames = proxy_column(widget, FRAME_COLUMN)
+    frames = shown_column(widget, FRAME_COLUMN)
     assert frames == sorted(frames, reverse=True)
-    assert set(proxy_column(widget, CAMERA_COLUMN)) == {2}
+    assert set(shown_column(widget, CAMERA_COLUMN)) == {2}
 
 
 @pytest.mark.parametrize("row", [0, 7, 42])
@@ -183,9 +183,9 @@ def test_activating_a_row_goes_to_its_detection(qtbot, inspector, row):
     widget.show()
     qtbot.waitExposed(widget)
     table = widget.table
-    index = widget.proxy.index(row, 0)
+    index = widget.model.index(row, 0)
     table.setCurrentIndex(index)
-    texts = [widget.proxy.index(row, c).data() for c in range(widget.proxy.columnCount())]
+    texts = [widget.model.index(row, c).data() for c in range(widget.model.columnCount())]
     with qtbot.waitSignal(widget.goTo) as blocker:
         qtbot.keyClick(table, Qt.Key.Key_Return)
     frame, camera, hand, joint = blocker.args
@@ -258,8 +258,8 @@ def test_set_data_again_keeps_filters_and_sort_order(inspector):
     assert widget.camera_filter.currentText() == "right"
     assert widget.min_error_box.value() == 8.0
     mask = listed(data)[0, :, 1] & (data["reproj_error"][0, :, 1] >= 8.0)
-    assert widget.proxy.rowCount() == np.count_nonzero(mask)
-    errors = proxy_column(widget, ERROR_COLUMN)
+    assert widget.model.rowCount() == np.count_nonzero(mask)
+    errors = shown_column(widget, ERROR_COLUMN)
     assert errors == sorted(errors, reverse=True)
     assert widget.table.horizontalHeader().sortIndicatorSection() == ERROR_COLUMN
 
@@ -270,7 +270,7 @@ def test_a_camera_filter_for_a_camera_that_is_gone_falls_back_to_all(inspector):
     data = triangulation(3, cameras=("a", "b"))
     set_data(widget, data)
     assert widget.camera_filter.currentText() == "All cameras"
-    assert widget.proxy.rowCount() == np.count_nonzero(listed(data))
+    assert widget.model.rowCount() == np.count_nonzero(listed(data))
 
 
 def test_refuses_arrays_of_the_wrong_shape(inspector):
@@ -298,10 +298,23 @@ def test_time_bins_hold_whole_frames_at_fractional_rates():
 
 def test_the_selected_detection_stays_selected_when_sorting(inspector):
     widget, _ = inspector
-    proxy, table = widget.proxy, widget.table
+    table = widget.table
     table.selectRow(10)
-    chosen = widget.model.detection(proxy.mapToSource(table.currentIndex()).row())
+    chosen = widget.model.detection(table.currentIndex().row())
     table.sortByColumn(FRAME_COLUMN, Qt.SortOrder.AscendingOrder)
     current = table.currentIndex()
     assert current.isValid() and current.row() != 10
-    assert widget.model.detection(proxy.mapToSource(current).row()) == chosen
+    assert widget.model.detection(current.row()) == chosen
+
+
+def test_the_selected_detection_follows_a_filter_or_leaves_with_it(inspector):
+    widget, _ = inspector
+    table = widget.table
+    table.selectRow(5)
+    chosen = widget.model.detection(table.currentIndex().row())
+    widget.camera_filter.setCurrentIndex(chosen.camera + 1)  # only its camera
+    assert table.currentIndex().isValid()
+    assert widget.model.detection(table.currentIndex().row()) == chosen
+    other = (chosen.camera + 1) % len(widget.cameras)
+    widget.camera_filter.setCurrentIndex(other + 1)  # filtered out: nothing stays selected
+    assert not table.currentIndex().isValid()
