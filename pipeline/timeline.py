@@ -365,28 +365,21 @@ def _camera_on_common_timeline(
     hi_xy, hi_score, hi_ok, hi_spiky = _frames_or_missing(xy, score, spiky, lower_index + 1)
     w = weight[:, None, None]
     hi_ok &= w > 0  # a whole frame needs only its own detection
-    gap = np.sqrt(np.sum((hi_xy - lo_xy) ** 2, axis=-1))
+    step = hi_xy - lo_xy
+    gap = np.hypot(step[..., 0], step[..., 1])
     with np.errstate(invalid="ignore"):
         blend = lo_ok & hi_ok & (gap <= agree_px) & ~lo_spiky & ~hi_spiky
     take_hi = hi_ok & ~blend & (~lo_ok | (w > 0.5))
-    take_lo = lo_ok & ~blend & ~take_hi
-    out_xy = np.full(lo_xy.shape, np.nan)
-    out_score = np.zeros(lo_score.shape)
-    out_source = np.full(lo_score.shape, np.nan)
-    frames_lo = np.broadcast_to(lower[:, None, None], lo_score.shape)
-    for mask, value_xy, value_score, frame in (
-        (take_lo, lo_xy, lo_score, frames_lo),
-        (take_hi, hi_xy, hi_score, frames_lo + 1.0),
-        (
-            blend,
-            lo_xy + w[..., None] * (hi_xy - lo_xy),
-            lo_score + w * (hi_score - lo_score),
-            frames_lo + w,
-        ),
-    ):
-        out_xy[mask] = value_xy[mask]
-        out_score[mask] = value_score[mask]
-        out_source[mask] = frame[mask]
+    found = lo_ok | take_hi  # the lower frame alone, the upper alone, or the two blended
+    # Whole expressions rather than masked assignments: those are slow on arrays this large.
+    step *= w[..., None]
+    out_xy = np.where(blend[..., None], lo_xy + step, np.where(take_hi[..., None], hi_xy, lo_xy))
+    out_xy = np.where(found[..., None], out_xy, np.nan)
+    blended = lo_score + w * (hi_score - lo_score)
+    out_score = np.where(blend, blended, np.where(take_hi, hi_score, lo_score))
+    out_score = np.where(found, out_score, 0.0)
+    share = np.where(blend, w, take_hi.astype(np.float64))  # of the upper frame
+    out_source = np.where(found, lower[:, None, None] + share, np.nan)
     return out_xy, out_score, out_source
 
 
@@ -395,8 +388,11 @@ def _spikes(xy: NDArray[np.float64]) -> NDArray[np.float64]:
     frames' detections (pixels); NaN where either neighbour (or itself) is missing."""
     spikes = np.full(xy.shape[:-1], np.nan)
     if len(xy) >= 3:
-        midpoint = 0.5 * (xy[:-2] + xy[2:])
-        spikes[1:-1] = np.sqrt(np.sum((xy[1:-1] - midpoint) ** 2, axis=-1))
+        # In place and with hypot: temporaries of a long session cost more than the arithmetic.
+        off_midpoint = xy[:-2] + xy[2:]
+        off_midpoint *= 0.5
+        off_midpoint -= xy[1:-1]
+        spikes[1:-1] = np.hypot(off_midpoint[..., 0], off_midpoint[..., 1])
     return spikes
 
 
@@ -463,7 +459,8 @@ def _track_speed(xy: NDArray[np.float64]) -> NDArray[np.float64]:
     for row, step in enumerate((1, 2)):
         if frames > 2 * step:
             difference = xy[2 * step :] - xy[: -2 * step]
-            estimates[row, step:-step] = np.sqrt(np.sum(difference**2, axis=-1)) / (2 * step)
+            distance = np.hypot(difference[..., 0], difference[..., 1])
+            estimates[row, step:-step] = distance / (2 * step)
     with np.errstate(invalid="ignore"):
         both = np.fmin(estimates[0], estimates[1])
     return both
