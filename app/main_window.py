@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -319,13 +320,14 @@ class MainWindow(QMainWindow):
 
     def set_capture(self, capture: Capture | None) -> None:
         """Show ``capture`` (or nothing) in every view; a recovered autosave is offered."""
-        self._close_session()
-        self._fingering_offset_s = None
-        if capture is not None:
-            self.document = SessionDocument(capture, self)
-            self.data = SessionData(self.document, self)
-            self._connect_document()
-        self._fill_views()
+        with _busy():
+            self._close_session()
+            self._fingering_offset_s = None
+            if capture is not None:
+                self.document = SessionDocument(capture, self)
+                self.data = SessionData(self.document, self)
+                self._connect_document()
+            self._fill_views()
         if capture is not None:
             self._add_recent(str(capture.session.root))
             self._offer_recovery()
@@ -432,9 +434,12 @@ class MainWindow(QMainWindow):
         """Load the session at ``path``; on bad input show the one-line reason and keep the old."""
         if not self._maybe_save():
             return False
+        self.statusBar().showMessage(f"Opening {path}…")
         try:
-            document = SessionDocument.open(path)
+            with _busy():
+                document = SessionDocument.open(path)
         except InputError as error:
+            self.statusBar().clearMessage()
             QMessageBox.warning(self, "Cannot open session", str(error))
             return False
         self.set_capture(document.capture)
@@ -886,8 +891,9 @@ class MainWindow(QMainWindow):
             self.document.set_offsets(result.offsets)
             self._show_sync_result()
         if result.results_changed:
-            self.data.reload_results()
-            self._fill_after_results()
+            with _busy():
+                self.data.reload_results()
+                self._fill_after_results()
         if result.report is not None:
             self.quality_panel.set_report(result.report)
         return result.lines[0] if result.lines else ""
@@ -998,6 +1004,16 @@ class MainWindow(QMainWindow):
 
 def _offscreen() -> bool:
     return QGuiApplication.platformName() in ("offscreen", "minimal")
+
+
+@contextmanager
+def _busy():
+    """A wait cursor while the GUI thread loads (a long session takes seconds)."""
+    QGuiApplication.setOverrideCursor(Qt.CursorShape.WaitCursor)
+    try:
+        yield
+    finally:
+        QGuiApplication.restoreOverrideCursor()
 
 
 def _make_scene3d() -> QWidget:

@@ -127,6 +127,22 @@ def test_the_menus_hold_every_action(window_on, tmp_path):
     assert "Timeline" in menus["View"] and "3D View" in menus["View"]
 
 
+def test_opening_shows_a_wait_cursor_and_takes_it_back(window_on, tmp_path, monkeypatch):
+    from PySide6.QtGui import QGuiApplication
+
+    window = window_on(write_minimal_session(tmp_path / "first"))
+    cursors = []
+    original = QGuiApplication.setOverrideCursor
+    monkeypatch.setattr(
+        QGuiApplication, "setOverrideCursor", lambda c: (cursors.append(c), original(c))
+    )
+    assert window.open_session(write_minimal_session(tmp_path / "second"))
+    assert cursors and cursors[0] == Qt.CursorShape.WaitCursor
+    assert QGuiApplication.overrideCursor() is None
+    assert not window.open_session(tmp_path / "missing")  # a refused session too
+    assert QGuiApplication.overrideCursor() is None
+
+
 def test_recent_sessions_are_remembered(window_on, tmp_path, settings):
     first = write_minimal_session(tmp_path / "first")
     second = write_minimal_session(tmp_path / "second")
