@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from pipeline.hand_model import HandModel
+from pipeline.hand_model import FINGERTIPS, HandModel
 from pipeline.hand_template import SIDES
 
 #: Frames posed together, and how many such chunks are kept (about 7 MB).
@@ -63,6 +63,22 @@ class FittedHandMeshes:
             if arrays[key].shape != shape:
                 raise ValueError(f"'{key}' has shape {arrays[key].shape}, expected {shape}")
         return cls(**arrays)
+
+    def tip_error_m(self, joints: NDArray, frames: int = 16) -> float:
+        """The largest distance (m) between the meshes' fingertips and those of ``joints``
+        (F, 2, 21, 3), over up to ``frames`` fitted frames spread over the motion: near 0 when
+        the fit was made with this hand model, a centimetre or so when with another."""
+        rows, hands = np.nonzero(self._fitted)
+        if not len(rows):
+            return 0.0
+        chosen = np.linspace(0, len(rows) - 1, min(frames, len(rows))).astype(np.int64)
+        worst = 0.0
+        for row, hand in zip(rows[chosen], hands[chosen], strict=True):
+            model = self._models[hand]
+            tips = self[int(row)][hand, model.params.tip_vertex_ids]
+            error = np.linalg.norm(tips - joints[row, hand, list(FINGERTIPS)], axis=-1)
+            worst = max(worst, float(np.nanmax(error)))
+        return worst
 
     def __len__(self) -> int:
         return self.shape[0]

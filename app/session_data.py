@@ -33,6 +33,8 @@ from pipeline.triangulation import (
     retriangulate_frames,
 )
 
+#: Meshes are shown only where the fitted joints' fingertips are the mesh's own, within this.
+MESH_TIP_TOLERANCE_MM = 2.0
 # The motion shown in 3D and used for fingering: the most refined result there is.
 MOTION_STAGES = ("ik", "fit", "filter", "triangulate")
 _MOTION_KEYS = {"ik": "joints", "fit": "joints", "filter": "xyz", "triangulate": "xyz"}
@@ -227,6 +229,15 @@ class SessionData(QObject):
             return None
         if len(meshes) != len(motion.joints):
             self.warning.emit(f"{path}: no hand meshes (parameters and joints differ in length)")
+            return None
+        error_mm = meshes.tip_error_m(motion.joints) * 1000
+        if error_mm > MESH_TIP_TOLERANCE_MM:
+            # A fit made with another hand model (the official MANO files, say): the built-in
+            # model's mesh would not wear these joints.
+            self.warning.emit(
+                f"{path}: showing skeletons, not meshes: the built-in hand model's fingertips "
+                f"lie up to {error_mm:.0f} mm from these joints (fitted with another model)"
+            )
             return None
         return meshes
 

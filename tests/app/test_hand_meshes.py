@@ -69,3 +69,11 @@ def test_a_fit_without_its_parameters_is_refused(fit_path, tmp_path):
     np.savez(path, **arrays)
     with pytest.raises(ValueError, match="betas"):
         FittedHandMeshes.from_result(path)
+
+
+def test_joints_fitted_with_another_model_are_told_apart(fit_path):
+    meshes = FittedHandMeshes.from_result(fit_path)
+    with np.load(fit_path) as fit:
+        joints = fit["joints"]
+    assert meshes.tip_error_m(joints) < 1e-4
+    assert meshes.tip_error_m(joints + [0.0, 0.0, 0.01]) == pytest.approx(0.01, abs=1e-4)

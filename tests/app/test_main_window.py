@@ -191,6 +191,21 @@ def test_the_3d_view_shows_the_fitted_hands_as_meshes(window_on, qtbot, processe
     assert scene.hand_style == "skeleton"
 
 
+def test_a_fit_of_another_hand_model_is_shown_as_skeletons(window_on, processed_copy):
+    # As a dataset piece fitted with the official MANO files would be: the built-in model's
+    # mesh does not wear its joints.
+    for stage in ("fit", "ik"):
+        path = result_path(processed_copy, stage)
+        with np.load(path) as saved:
+            arrays = {key: saved[key] for key in saved.files}
+        arrays["joints"] = arrays["joints"] + np.float32(0.01)
+        np.savez(path, **arrays)
+    window = window_on(processed_copy)
+    assert window.scene3d.hand_style == "skeleton"
+    assert not window.scene3d.toggle_actions["mesh"].isEnabled()
+    assert "showing skeletons, not meshes" in window.log_view.toPlainText()
+
+
 # ----------------------------------------------------------------------------------------------
 # Editing
 
