@@ -106,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluate = commands.add_parser("evaluate", help="print the quality figures")
     evaluate.add_argument("session")
-    evaluate.add_argument("--json", action="store_true", required=True)
+    evaluate.add_argument("--json", action="store_true",
+                          help="one JSON object on stdout (without: a table for people)")
     evaluate.set_defaults(handler=_evaluate)
     return parser
 
@@ -287,9 +288,10 @@ class _StderrProgress:
 def _evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from pipeline.evaluation import evaluate_session
+    from pipeline.evaluation import evaluate_session, report_lines
 
-    print(json.dumps(evaluate_session(args.session), indent=2))
+    report = evaluate_session(args.session)
+    print(json.dumps(report, indent=2) if args.json else "\n".join(report_lines(report)))
     return EXIT_OK
 
 

@@ -186,3 +186,39 @@ def _finite_or_null(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+def report_lines(report: dict[str, Any]) -> list[str]:
+    """The figures of :func:`evaluate_session` as lines for a person (``n/a`` for ``null``)."""
+
+    def number(value, form: str = "{:.3f}") -> str:
+        return "n/a" if value is None else form.format(value)
+
+    lines = [f"{report['frames']} frames on the common timeline"]
+    lines.append(f"{'key presses':<22}{'precision':>10}{'recall':>10}{'F1':>10}")
+    for name, key in (("before IK", "before_ik"), ("after IK", "after_ik")):
+        figures = [number(report[f"{kind}_{key}"]) for kind in ("precision", "recall", "f1")]
+        lines.append(f"  {name:<20}" + "".join(f"{text:>10}" for text in figures))
+    if report["f1_ground_truth"] is not None:
+        lines.append(f"  {'true motion':<20}{'':>20}{number(report['f1_ground_truth']):>10}")
+    mpjpe = report["mpjpe_mm"]
+    if any(value is not None for value in mpjpe.values()):
+        names = {"ik": "after IK"}
+        shown = ", ".join(
+            f"{names.get(name, name)} {number(v, '{:.2f}')}" for name, v in mpjpe.items()
+        )
+        lines.append(f"{'joint error (mm)':<22}{shown}")
+    outliers = report["outliers"]
+    if outliers["planted"] is not None:
+        lines.append(
+            f"{'planted outliers':<22}{number(outliers['recall'], '{:.1%}')} of "
+            f"{outliers['planted']:,} rejected, {number(outliers['inliers_kept'], '{:.1%}')} "
+            "of the good detections kept"
+        )
+    sync = report["sync_error"]
+    if sync["camera_frames_max"] is not None or sync["midi_ms"] is not None:
+        lines.append(
+            f"{'sync error':<22}cameras {number(sync['camera_frames_max'], '{:.4f}')} frames "
+            f"at most, MIDI {number(sync['midi_ms'], '{:.3f}')} ms"
+        )
+    return lines

@@ -112,6 +112,22 @@ def test_the_command_prints_json_alone_on_stdout(session):
     assert set(json.loads(result.stdout)) == CONTRACT_KEYS
 
 
+def test_without_json_the_command_prints_a_table(processed_synthetic_session):
+    session = processed_synthetic_session
+    result = run_main("evaluate", str(session))
+    assert result.returncode == 0, result.stderr
+    report = evaluate_session(session)
+    lines = result.stdout.splitlines()
+    assert lines[0] == f"{report['frames']} frames on the common timeline"
+    assert lines[1].split() == ["key", "presses", "precision", "recall", "F1"]
+    for name, key in (("before IK", "before_ik"), ("after IK", "after_ik")):
+        row = next(line for line in lines if line.strip().startswith(name)).split()[2:]
+        assert row == [f"{report[f'{k}_{key}']:.3f}" for k in ("precision", "recall", "f1")]
+    outliers = report["outliers"]
+    assert f"{outliers['recall']:.1%} of {outliers['planted']:,} rejected" in result.stdout
+    assert f"after IK {report['mpjpe_mm']['ik']:.2f}" in result.stdout
+
+
 def test_a_corrupt_result_is_one_line(session):
     (session / "results").mkdir()
     result_path(session, "fit").write_bytes(b"not an npz")
