@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from pipeline.capture import Capture, load_capture
 from pipeline.errors import InputError
 from pipeline.metrics import key_press_scores_during_notes, motion_pressed_keys, mpjpe_mm
-from pipeline.midi import piano_roll
+from pipeline.midi import Notes, piano_roll
 from pipeline.results import result_path
 
 STAGE_JOINTS = {
@@ -110,9 +110,14 @@ def _joints(root: Path, stage: str, key: str) -> NDArray[np.float64] | None:
 
 
 def _held_keys(capture: Capture, midi_offset_s: float, frames: int) -> NDArray[np.bool_]:
-    notes = capture.performance.notes
+    return held_keys(capture.performance.notes, midi_offset_s, capture.session.fps, frames)
+
+
+def held_keys(notes: Notes, midi_offset_s: float, fps: float, frames: int) -> NDArray[np.bool_]:
+    """``(frames, 88)`` bool: the keys the MIDI holds at each common frame (its notes on the
+    keyboard, MIDI time ``tau`` placed at common time ``tau + midi_offset_s``)."""
     notes = notes[notes.on_keyboard].shifted(midi_offset_s)
-    return piano_roll(notes, capture.session.fps, frames)
+    return piano_roll(notes, fps, frames)
 
 
 def _key_press(joints, held) -> tuple[float | None, float | None, float | None]:

@@ -125,3 +125,11 @@ def test_a_bad_piece_is_refused_in_one_line(tmp_path, content, fragment):
 @pytest.mark.parametrize("flag", [("--size", "641x360"), ("--cameras", "1"), ("--seconds", "0")])
 def test_bad_options_are_refused_in_one_line(tmp_path, flag):
     assert_one_line_error(run_main("demo", str(tmp_path / "out"), "--no-video", *flag))
+
+
+def test_the_reported_f1_is_the_one_evaluate_finds(tmp_path):
+    from pipeline.evaluation import evaluate_session
+    from pipeline.synthetic.demo import DemoOptions, write_demo_session
+
+    report = write_demo_session(tmp_path / "s", DemoOptions(seconds=3.0, video=False, seed=0))
+    assert report.f1_ground_truth == evaluate_session(tmp_path / "s")["f1_ground_truth"]

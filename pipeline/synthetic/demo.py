@@ -33,9 +33,10 @@ from numpy.typing import NDArray
 from pipeline.atomic import atomic_path
 from pipeline.calibration import Calibration, Camera, save_calibration
 from pipeline.errors import InputError
+from pipeline.evaluation import held_keys
 from pipeline.hand_model import FINGERTIPS, HandModel
 from pipeline.metrics import key_press_scores_during_notes, motion_pressed_keys
-from pipeline.midi import Notes, Pedal, piano_roll, read_midi, write_midi
+from pipeline.midi import Notes, Pedal, read_midi, write_midi
 from pipeline.pianist.performer import Performance3D, perform
 from pipeline.pianist.pose_solver import SIDES
 from pipeline.piano import GRAND, KEY_COUNT, key_under_point, press_depth
@@ -142,7 +143,6 @@ def write_demo_session(
         hand_scale=_hand_scale(betas),
         progress=_part(progress, 0.02, 0.3),
     )
-    f1 = _f1_ground_truth(motion.poses.joints, notes, frames)
     calibration = _calibration_for(motion.poses.joints, options)
     offsets = _camera_offsets(calibration.names, rng)
     midi_offset_s = float(rng.uniform(0.25, 0.75))
@@ -164,6 +164,7 @@ def write_demo_session(
             make_renderer,
             progress,
         )
+        f1 = _f1_ground_truth(temporary, midi_offset_s)
         _move_into_place(temporary, out)
     except BaseException:
         shutil.rmtree(temporary, ignore_errors=True)
@@ -252,8 +253,13 @@ def _hand_scale(betas: NDArray[np.float64]) -> float:
     return float(1.0 + 0.05 * betas[1, 0] + 0.02 * betas[1, 1])
 
 
-def _f1_ground_truth(joints, notes: Notes, frames: int) -> float | None:
-    held = piano_roll(notes, FPS, frames)
+def _f1_ground_truth(folder: Path, midi_offset_s: float) -> float | None:
+    """The true motion's key-press F1 from the session's files as written: the MIDI and the
+    joints in ``ground_truth/``, as ``main.py evaluate`` reads them."""
+    notes = read_midi(folder / "performance.mid").notes
+    with np.load(folder / "ground_truth" / "joints3d.npz") as truth:
+        joints = truth["xyz"]
+    held = held_keys(notes, midi_offset_s, FPS, len(joints))
     return key_press_scores_during_notes(motion_pressed_keys(joints), held).f1
 
 
