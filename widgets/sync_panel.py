@@ -190,7 +190,8 @@ class SyncStatus(NamedTuple):
     Attributes
     ----------
     confidence
-        In [0, 1].
+        In [0, 1]: a camera's correlation confidence; for the MIDI, the share of its notes that
+        the offset matched (see :func:`sync_status`).
     method
         ``"audio"`` (measured) or ``"kept"`` (the session's value).
     detail
@@ -208,12 +209,17 @@ def sync_status(result: SyncResult) -> tuple[dict[str, SyncStatus], SyncStatus]:
         name: SyncStatus(c.confidence, c.method, c.reason) for name, c in result.cameras.items()
     }
     midi = result.midi
-    detail = midi.reason
-    if midi.method == "audio" and not detail:
-        detail = f"{midi.matched_notes}/{midi.midi_notes} notes matched"
-        if midi.residual_ms is not None:
-            detail += f", {midi.residual_ms:.1f} ms RMS"
-    return cameras, SyncStatus(midi.confidence, midi.method, detail)
+    if midi.method != "audio" or midi.reason:
+        return cameras, SyncStatus(midi.confidence, midi.method, midi.reason)
+    # The MIDI row shows the share of the notes the offset matched: how well it explains the
+    # recording. Its candidate confidence (how far ahead of the next-best offset it is) runs low
+    # for repetitive music even when nearly every note matches, so it goes in the detail.
+    share = midi.matched_notes / midi.midi_notes if midi.midi_notes else 0.0
+    detail = f"{midi.matched_notes}/{midi.midi_notes} notes matched"
+    if midi.residual_ms is not None:
+        detail += f", {midi.residual_ms:.1f} ms RMS"
+    detail += f"; the next-best offset matches {1.0 - midi.confidence:.0%} as many"
+    return cameras, SyncStatus(share, midi.method, detail)
 
 
 # --------------------------------------------------------------------------------------------

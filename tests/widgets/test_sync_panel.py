@@ -163,7 +163,9 @@ def test_sync_status_of_a_sync_result():
         "cam0": SyncStatus(1.0, "audio", ""),
         "cam1": SyncStatus(0.1, "kept", "does not match the reference"),
     }
-    assert midi == SyncStatus(0.7, "audio", "30/32 notes matched, 1.2 ms RMS")
+    # The MIDI row shows the share of its notes matched; the candidate confidence is a detail.
+    detail = "30/32 notes matched, 1.2 ms RMS; the next-best offset matches 30% as many"
+    assert midi == SyncStatus(30 / 32, "audio", detail)
 
 
 def test_nearest_pairs_pair_each_onset_with_the_closest_reference():
