@@ -65,19 +65,29 @@ class FittedHandMeshes:
         return cls(**arrays)
 
     def tip_error_m(self, joints: NDArray, frames: int = 16) -> float:
-        """The largest distance (m) between the meshes' fingertips and those of ``joints``
-        (F, 2, 21, 3), over up to ``frames`` fitted frames spread over the motion: near 0 when
-        the fit was made with this hand model, a centimetre or so when with another."""
-        rows, hands = np.nonzero(self._fitted)
-        if not len(rows):
-            return 0.0
-        chosen = np.linspace(0, len(rows) - 1, min(frames, len(rows))).astype(np.int64)
+        """The largest distance (m) between the model's fingertips and those of ``joints``
+        (F, 2, 21, 3), over up to ``frames`` fitted frames of each hand spread over the motion:
+        near 0 when the fit was made with this hand model, a centimetre or so when with another.
+
+        The model's fingertips are mesh vertices, so its joints alone (one batch per hand, no
+        skinning) tell whether the mesh wears ``joints``.
+        """
         worst = 0.0
-        for row, hand in zip(rows[chosen], hands[chosen], strict=True):
-            model = self._models[hand]
-            tips = self[int(row)][hand, model.params.tip_vertex_ids]
-            error = np.linalg.norm(tips - joints[row, hand, list(FINGERTIPS)], axis=-1)
-            worst = max(worst, float(np.nanmax(error)))
+        with torch.no_grad():
+            for hand, model in enumerate(self._models):
+                fitted = np.flatnonzero(self._fitted[:, hand])
+                if not len(fitted):
+                    continue
+                rows = fitted[np.linspace(0, len(fitted) - 1, min(frames, len(fitted))).astype(int)]
+                out = model(
+                    self._orient[rows, hand],
+                    self._pose[rows, hand],
+                    self._betas[hand],
+                    self._transl[rows, hand],
+                )
+                tips = out.joints21.numpy()[:, list(FINGERTIPS)]
+                error = np.linalg.norm(tips - joints[rows, hand][:, list(FINGERTIPS)], axis=-1)
+                worst = max(worst, float(np.nanmax(error)))
         return worst
 
     def __len__(self) -> int:

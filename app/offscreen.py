@@ -43,7 +43,7 @@ class CameraViewRenderer:
         import pyvista as pv
         from vtkmodules.vtkCommonCore import vtkLogger, vtkUnsignedCharArray
 
-        from widgets.piano_scene import SKIN_RGB, KeyboardMesh, case_mesh, hand_mesh
+        from widgets.piano_scene import CASE_RGB, SKIN_LOOK, KeyboardMesh, case_mesh, hand_mesh
 
         # Without a display VTK first tries X, warns, then renders through EGL: hide the warning.
         vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
@@ -69,7 +69,7 @@ class CameraViewRenderer:
         )
         self.plotter.add_mesh(
             case_mesh(geometry),
-            color=(0.09, 0.07, 0.06),
+            color=CASE_RGB,
             ambient=0.3,
             specular=0.4,
             specular_power=40,
@@ -77,15 +77,7 @@ class CameraViewRenderer:
         zeros = np.zeros((hand_vertex_count, 3))
         self.hands = [hand_mesh(zeros, faces) for faces in hand_faces]
         for mesh in self.hands:
-            self.plotter.add_mesh(
-                mesh,
-                color=SKIN_RGB,
-                smooth_shading=True,
-                ambient=0.22,
-                diffuse=0.8,
-                specular=0.15,
-                specular_power=12,
-            )
+            self.plotter.add_mesh(mesh, **SKIN_LOOK)
         self._add_lights(pv)
         self._set_camera()
         self._pixels = vtkUnsignedCharArray()

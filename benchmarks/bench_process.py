@@ -14,8 +14,6 @@ looser targets; with SESSION, ``--noise-px`` only chooses which targets apply.
 from __future__ import annotations
 
 import argparse
-import json
-import shutil
 import sys
 import tempfile
 import time
@@ -25,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.evaluation import evaluate_session
 from pipeline.process import process_session
-from pipeline.synthetic.demo import DemoOptions, write_demo_session
+from pipeline.synthetic.demo import DemoOptions, copy_unprocessed, write_demo_session
 
 PROCESS_TARGET_S = 90.0
 
@@ -50,21 +48,9 @@ def figure(report: dict, path: tuple[str, ...]) -> float | None:
     return None if value is None else abs(float(value)) if "sync_error" in path else float(value)
 
 
-def fresh_copy(session: Path, scratch: Path) -> Path:
-    """The session without results, its offsets at zero (as the demo writes them)."""
-    folder = scratch / "session"
-    shutil.copytree(session, folder, ignore=shutil.ignore_patterns("results", ".*autosave"))
-    path = folder / "session.json"
-    data = json.loads(path.read_text(encoding="utf-8"))
-    if data.get("videos"):
-        data["sync"] = {"camera_offsets": dict.fromkeys(data["cameras"], 0.0), "midi_offset_s": 0}
-        path.write_text(json.dumps(data, indent=2), encoding="utf-8")
-    return folder
-
-
 def bench(session: Path, noisy: bool) -> None:
     with tempfile.TemporaryDirectory() as scratch:
-        folder = fresh_copy(session, Path(scratch))
+        folder = copy_unprocessed(session, Path(scratch) / "session")
         start = time.perf_counter()
         outcomes = process_session(folder)
         total = time.perf_counter() - start

@@ -203,6 +203,17 @@ def bench_scrub(
     return painted
 
 
+def show_decoded(app, grid: CameraGrid, frames: SessionFrames, readers, common: int, overlays):
+    """The peer's way: decode every camera's frame of ``common`` in turn on the GUI thread,
+    show it with its overlay, paint."""
+    for camera, video_frame in frames.video_frames(common).items():
+        reader, view = readers[camera], grid.view(camera)
+        inside = 0 <= video_frame < len(reader)
+        view.set_image(rgb_to_qimage(reader.frame(video_frame)) if inside else None)
+        view.set_overlay(overlays[camera])
+    paint_pending(app)
+
+
 def bench_naive(
     app, grid: CameraGrid, frames: SessionFrames, sequence: list[int], pace_s: float
 ) -> list[float]:
@@ -216,12 +227,7 @@ def bench_naive(
             overlays = frames.overlays(common)
             idle_until(app, start + pace_s)
             start = time.perf_counter()
-            for camera, video_frame in frames.video_frames(common).items():
-                reader, view = readers[camera], grid.view(camera)
-                inside = 0 <= video_frame < len(reader)
-                view.set_image(rgb_to_qimage(reader.frame(video_frame)) if inside else None)
-                view.set_overlay(overlays[camera])
-            paint_pending(app)
+            show_decoded(app, grid, frames, readers, common, overlays)
             latencies.append(time.perf_counter() - start)
     finally:
         for reader in readers.values():
@@ -285,13 +291,7 @@ def bench_drag_naive(app, grid: CameraGrid, frames: SessionFrames, moves, rate_h
     readers = {c: VideoReader(frames.session.video_path(c)) for c in frames.cameras}
 
     def show(common: int) -> None:
-        overlays = frames.overlays(common)
-        for camera, video_frame in frames.video_frames(common).items():
-            reader, view = readers[camera], grid.view(camera)
-            inside = 0 <= video_frame < len(reader)
-            view.set_image(rgb_to_qimage(reader.frame(video_frame)) if inside else None)
-            view.set_overlay(overlays[camera])
-        paint_pending(app)
+        show_decoded(app, grid, frames, readers, common, frames.overlays(common))
 
     start = time.perf_counter()
     try:

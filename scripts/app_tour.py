@@ -10,8 +10,6 @@ MIDI, evaluate, the 3D view and the fingering, and a PIG export. Each step print
 
 from __future__ import annotations
 
-import json
-import shutil
 import sys
 import tempfile
 import time
@@ -21,29 +19,19 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def fresh_copy(session: Path, scratch: Path) -> Path:
-    """The session as the demo wrote it: offsets at zero, no results."""
-    folder = scratch / session.name
-    shutil.copytree(session, folder, ignore=shutil.ignore_patterns("results", ".*autosave"))
-    data = json.loads((folder / "session.json").read_text())
-    data["sync"]["camera_offsets"] = dict.fromkeys(data["cameras"], 0.0)
-    data["sync"]["midi_offset_s"] = 0.0
-    (folder / "session.json").write_text(json.dumps(data, indent=2))
-    return folder
-
-
 def main(session: str, out_dir: str) -> None:
     from PySide6.QtCore import QEventLoop, QSettings, QTimer
     from PySide6.QtWidgets import QApplication
 
     from app.main_window import MainWindow
     from pipeline.capture import load_capture
+    from pipeline.synthetic.demo import copy_unprocessed
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     application = QApplication.instance() or QApplication(sys.argv[:1])
     with tempfile.TemporaryDirectory() as scratch:
-        folder = fresh_copy(Path(session), Path(scratch))
+        folder = copy_unprocessed(session, Path(scratch) / Path(session).name)
         settings = QSettings(str(Path(scratch) / "settings.ini"), QSettings.Format.IniFormat)
         window = MainWindow(load_capture(folder), settings=settings)
         window.resize(1720, 1050)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -133,3 +134,24 @@ def test_the_reported_f1_is_the_one_evaluate_finds(tmp_path):
 
     report = write_demo_session(tmp_path / "s", DemoOptions(seconds=3.0, video=False, seed=0))
     assert report.f1_ground_truth == evaluate_session(tmp_path / "s")["f1_ground_truth"]
+
+
+def test_an_unprocessed_copy_is_the_session_as_the_demo_wrote_it(
+    small_video_session, keypoint_session, tmp_path
+):
+    from pipeline.session import load_session
+    from pipeline.synthetic.demo import copy_unprocessed
+
+    (tmp_path / "synced").mkdir()
+    edited = tmp_path / "synced" / "session"
+    shutil.copytree(small_video_session, edited)
+    data = json.loads((edited / "session.json").read_text())
+    data["sync"]["camera_offsets"]["cam1"] = 3.25  # as after a sync
+    (edited / "session.json").write_text(json.dumps(data))
+    (edited / "results").mkdir(exist_ok=True)
+    copy = load_session(copy_unprocessed(edited, tmp_path / "video"))
+    assert set(copy.sync.camera_offsets.values()) == {0.0} and copy.sync.midi_offset_s == 0.0
+    assert not (tmp_path / "video" / "results").exists()
+    # Without videos the demo writes the true offsets: they stay.
+    kept = load_session(copy_unprocessed(keypoint_session, tmp_path / "keypoints"))
+    assert kept.sync.camera_offsets == load_session(keypoint_session).sync.camera_offsets

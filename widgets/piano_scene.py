@@ -17,6 +17,15 @@ BLACK_KEY_RGB = (0.05, 0.05, 0.06)
 CASE_RGB = (0.09, 0.07, 0.06)
 SKIN_RGB = (0.86, 0.66, 0.55)
 PRESSED_RGB = (0.30, 0.78, 0.36)
+#: How skin is shaded, for ``add_mesh`` (the 3D view and the synthetic cameras alike).
+SKIN_LOOK = {
+    "color": SKIN_RGB,
+    "smooth_shading": True,
+    "ambient": 0.22,
+    "diffuse": 0.8,
+    "specular": 0.15,
+    "specular_power": 12,
+}
 # Keys pivot far behind their back ends; the front dips the most.
 PIVOT_BEHIND_BACK_M = 0.25
 

@@ -149,6 +149,22 @@ def colormap_rgb(values: ArrayLike, low: float, high: float, name: str = "viridi
     return np.round(rgb).astype(np.uint8)
 
 
+def _draw_upright_text(painter: QPainter, text: str, baseline_x: float, beside: QRectF) -> None:
+    """``text`` read bottom to top, centred on ``beside``'s height with its baseline at
+    ``baseline_x`` (px), elided to that height; in the painter's current font and pen."""
+    metrics = QFontMetricsF(painter.font())
+    half = beside.height() / 2
+    painter.save()
+    painter.translate(baseline_x, beside.center().y())
+    painter.rotate(-90)
+    painter.drawText(
+        QRectF(-half, -metrics.ascent(), 2 * half, metrics.height()),
+        Qt.AlignmentFlag.AlignCenter,
+        metrics.elidedText(text, Qt.TextElideMode.ElideRight, 2 * half),
+    )
+    painter.restore()
+
+
 def _format_value(value: float, value_format: str) -> str:
     return "n/a" if value is None or not math.isfinite(value) else value_format.format(value)
 
@@ -293,17 +309,8 @@ class _PlotWidget(QWidget):
                 QPointF(rect.left() - _TICK - 2 - width, y + metrics.ascent() / 2 - 1), label
             )
         if self._y_label:
-            painter.save()
             painter.setPen(self._muted_colour())
-            painter.translate(_PAD + metrics.ascent(), rect.center().y())
-            painter.rotate(-90)
-            half = rect.height() / 2
-            painter.drawText(
-                QRectF(-half, -metrics.ascent(), 2 * half, metrics.height()),
-                Qt.AlignmentFlag.AlignCenter,
-                metrics.elidedText(self._y_label, Qt.TextElideMode.ElideRight, 2 * half),
-            )
-            painter.restore()
+            _draw_upright_text(painter, self._y_label, _PAD + metrics.ascent(), rect)
 
     def _draw_x_label(self, painter: QPainter, rect: QRectF) -> None:
         if not self._x_label:
@@ -1170,17 +1177,8 @@ class HeatMap(_PlotWidget):
                 format_tick(value, step),
             )
         if self._colorbar_label:
-            painter.save()
             left = bar.right() + _TICK + 2 + self._colorbar_text_width(metrics) + 4
-            painter.translate(left + metrics.ascent(), bar.center().y())
-            painter.rotate(-90)
-            half = bar.height() / 2
-            painter.drawText(
-                QRectF(-half, -metrics.ascent(), 2 * half, metrics.height()),
-                Qt.AlignmentFlag.AlignCenter,
-                metrics.elidedText(self._colorbar_label, Qt.TextElideMode.ElideRight, 2 * half),
-            )
-            painter.restore()
+            _draw_upright_text(painter, self._colorbar_label, left + metrics.ascent(), bar)
 
     def _draw_hover(self, painter: QPainter) -> None:
         if self._hover is None:
@@ -1192,19 +1190,10 @@ class HeatMap(_PlotWidget):
     def _draw_y_label(self, painter: QPainter) -> None:
         if not self._y_label:
             return
-        metrics = QFontMetricsF(self._small_font())
-        painter.save()
         painter.setFont(self._small_font())
         painter.setPen(self._muted_colour())
-        painter.translate(_PAD + metrics.ascent(), self._grid.center().y())
-        painter.rotate(-90)
-        half = self._grid.height() / 2
-        painter.drawText(
-            QRectF(-half, -metrics.ascent(), 2 * half, metrics.height()),
-            Qt.AlignmentFlag.AlignCenter,
-            self._y_label,
-        )
-        painter.restore()
+        ascent = QFontMetricsF(painter.font()).ascent()
+        _draw_upright_text(painter, self._y_label, _PAD + ascent, self._grid)
 
     # Mouse ------------------------------------------------------------------------------------
 

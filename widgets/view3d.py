@@ -41,7 +41,7 @@ from pipeline.calibration import Calibration, Camera
 from pipeline.metrics import FINGERTIP_JOINTS, motion_pressed_keys
 from pipeline.piano import GRAND, KEY_COUNT, PianoGeometry
 from widgets.palette import FINGER_COLORS, HAND_COLORS, hex_to_rgb
-from widgets.piano_scene import CASE_RGB, SKIN_RGB, KeyboardMesh, case_mesh, hand_mesh
+from widgets.piano_scene import CASE_RGB, SKIN_LOOK, KeyboardMesh, case_mesh, hand_mesh
 
 __all__ = [
     "BONES",
@@ -494,17 +494,7 @@ class _HandMeshLayer:
                 self._plotter.remove_actor(f"hand_mesh{hand}", render=False)
             self.meshes = [hand_mesh(np.zeros((vertex_count, 3)), f) for f in faces]
             self.actors = [
-                self._plotter.add_mesh(
-                    mesh,
-                    color=SKIN_RGB,
-                    smooth_shading=True,
-                    ambient=0.22,
-                    diffuse=0.8,
-                    specular=0.15,
-                    specular_power=12,
-                    name=f"hand_mesh{hand}",
-                    render=False,
-                )
+                self._plotter.add_mesh(mesh, **SKIN_LOOK, name=f"hand_mesh{hand}", render=False)
                 for hand, mesh in enumerate(self.meshes)
             ]
 

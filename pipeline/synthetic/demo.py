@@ -43,7 +43,7 @@ from pipeline.piano import GRAND, KEY_COUNT, key_under_point, press_depth
 from pipeline.piano_sound import add_room, synthesize
 from pipeline.pieces import load_piece
 from pipeline.progress import Progress, no_progress
-from pipeline.session import FORMAT, VERSION
+from pipeline.session import FORMAT, VERSION, SyncOffsets, load_session, save_session
 from pipeline.synthetic.cameras import synthetic_calibration
 from pipeline.synthetic.detections import DetectorNoise, detect, joints_at_video_frames
 from pipeline.video import VideoWriter
@@ -520,3 +520,19 @@ def _savez(path: Path, arrays: dict[str, NDArray]) -> None:
 def _write_json(path: Path, data) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(data, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+
+
+def copy_unprocessed(session: str | os.PathLike[str], out: str | os.PathLike[str]) -> Path:
+    """Copy a demo session to ``out`` as ``main.py demo`` wrote it: no results, and offsets at
+    zero when it has videos to sync from (the true ones stay in a session without them).
+
+    Tours and benchmarks run the whole loop on such a copy, never on the session itself.
+    """
+    out = Path(out)
+    shutil.copytree(session, out, ignore=shutil.ignore_patterns("results", ".*autosave"))
+    copied = load_session(out)
+    if copied.videos:
+        copied.sync = SyncOffsets(dict.fromkeys(copied.cameras, 0.0), 0.0)
+        save_session(copied)
+    return out
+
