@@ -58,6 +58,8 @@ __all__ = [
     "Performance",
     "TempoMap",
     "TimeSignature",
+    "clip_pedals",
+    "cut_window",
     "duration_weighted_roll",
     "pedal_intervals",
     "piano_roll",
@@ -350,6 +352,64 @@ class Pedal(NamedTuple):
     onset_s: float
     offset_s: float
     channel: int = 0
+
+
+def clip_pedals(
+    presses: Iterable[Pedal], start_s: float, end_s: float, *, shift_s: float = 0.0
+) -> tuple[Pedal, ...]:
+    """The pedal presses of a piece cut to ``[start_s, end_s]``, then moved by ``shift_s``.
+
+    A press that straddles a cut is kept down to the cut (a pedal pressed before the first note of
+    a window is down at the window's start); presses wholly outside the window are left out.
+    Cutting and shifting a piece with this keeps every press a MIDI file can hold once the notes
+    can (``0 <= onset_s <= offset_s``).
+
+    Parameters
+    ----------
+    presses
+        Pedal presses, seconds.
+    start_s, end_s
+        The window kept, seconds on the presses' clock (``start_s <= end_s``).
+    shift_s
+        Added to the clipped times (``-start_s`` puts the window's start at 0).
+    """
+    if not (math.isfinite(start_s) and math.isfinite(end_s) and start_s <= end_s):
+        raise ValueError(f"a pedal window needs finite start_s <= end_s, got {start_s}, {end_s}")
+    kept = []
+    for press in presses:
+        if press.offset_s < start_s or press.onset_s > end_s or press.offset_s < press.onset_s:
+            continue
+        onset, offset = max(press.onset_s, start_s), min(press.offset_s, end_s)
+        kept.append(Pedal(onset + shift_s, offset + shift_s, press.channel))
+    return tuple(kept)
+
+
+def cut_window(
+    notes: Notes, sustain: Iterable[Pedal], start_s: float, end_s: float, *, shift_s: float = 0.0
+) -> tuple[NDArray[np.bool_], Notes, tuple[Pedal, ...]]:
+    """A window of a piece: the notes struck in ``[start_s, end_s)`` and the pedal, cut cleanly.
+
+    Notes keep their onsets and end at ``end_s`` at the latest; a note struck before the window
+    is not in it (its key went down before the window began). Pedal presses are clipped to the
+    window (:func:`clip_pedals`). Everything is then moved by ``shift_s``.
+
+    Returns
+    -------
+    keep
+        (n,) bool: which of ``notes`` are in the window (to select per-note data such as hands).
+    notes
+        The window's notes, moved.
+    sustain
+        The window's pedal presses, moved.
+    """
+    if not (math.isfinite(start_s) and math.isfinite(end_s) and start_s <= end_s):
+        raise ValueError(f"a window needs finite start_s <= end_s, got {start_s}, {end_s}")
+    keep = (notes.onset_s >= start_s) & (notes.onset_s < end_s)
+    part = notes[keep]
+    assert isinstance(part, Notes)
+    offset = np.clip(part.offset_s, part.onset_s, max(end_s, start_s))
+    part = Notes._trusted(part.onset_s + shift_s, offset + shift_s, *part._arrays()[2:])
+    return keep, part, clip_pedals(sustain, start_s, end_s, shift_s=shift_s)
 
 
 class TimeSignature(NamedTuple):

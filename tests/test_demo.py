@@ -10,7 +10,7 @@ import pytest
 
 from pipeline.calibration import load_calibration
 from pipeline.capture import load_capture
-from pipeline.midi import Notes, write_midi
+from pipeline.midi import Notes, read_midi, write_midi
 from pipeline.video import VideoReader
 from tests.test_cli import assert_one_line_error, run_main
 
@@ -121,6 +121,24 @@ def test_a_bad_piece_is_refused_in_one_line(tmp_path, content, fragment):
     assert_one_line_error(result, str(piece))
     assert fragment in result.stderr.lower()
     assert not (tmp_path / "out").exists()
+
+
+def test_a_recording_with_silence_and_the_pedal_down_before_its_first_note(tmp_path):
+    # 12.6 s of silence; the pedal goes down 1.5 s before the first note.
+    piece = tmp_path / "folk.mid"
+    write_midi(piece, Notes([12.6, 12.9, 13.2], [12.85, 13.15, 13.6], [67, 69, 71], 70),
+               sustain=[(11.1, 13.4)])
+    out = tmp_path / "out"
+    result = run_main("demo", str(out), "--no-video", "--piece", str(piece), "--seconds", "2")
+    assert result.returncode == 0, result.stderr
+    written = read_midi(out / "performance.mid")
+    truth = json.loads((out / "ground_truth" / "sync.json").read_text())
+    first = written.notes.onset_s.min()
+    assert len(written.notes) == 3
+    assert first + truth["midi_offset_s"] == pytest.approx(1.0, abs=1e-3)
+    # The press is down from the cut at the first note to its own release, 0.8 s later.
+    ((onset, offset, _),) = written.sustain
+    assert (onset, offset) == (pytest.approx(first, abs=1e-3), pytest.approx(first + 0.8, abs=1e-3))
 
 
 @pytest.mark.parametrize("flag", [("--size", "641x360"), ("--cameras", "1"), ("--seconds", "0")])

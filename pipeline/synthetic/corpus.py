@@ -65,7 +65,7 @@ from pipeline.errors import InputError
 from pipeline.hand_dofs import clamp_to_limits, dofs_to_rotations
 from pipeline.hand_model import HandModel
 from pipeline.metrics import key_press_scores_during_notes, motion_pressed_keys
-from pipeline.midi import Notes, Pedal, piano_roll, read_midi, write_midi
+from pipeline.midi import Notes, Pedal, cut_window, piano_roll, read_midi, write_midi
 from pipeline.pianist.performer import Plan, plan_performance
 from pipeline.pianist.pose_solver import SIDES, SolverWeights, solve_poses
 from pipeline.progress import Progress, no_progress
@@ -211,12 +211,7 @@ def score_from_midi(
     sustain = performance.sustain
     if max_seconds is not None:
         start = float(notes.onset_s.min())
-        end = start + max_seconds
-        notes = notes.between(start, end, clip=True)
-        notes = notes[notes.onset_s < end]
-        sustain = tuple(
-            Pedal(p.onset_s, min(p.offset_s, end), p.channel) for p in sustain if p.onset_s < end
-        )
+        _, notes, sustain = cut_window(notes, sustain, start, start + max_seconds)
     if not len(notes):
         raise InputError(path, f"has no notes in its first {max_seconds:g} s")
     return Score(

@@ -36,7 +36,7 @@ from pipeline.errors import InputError
 from pipeline.evaluation import held_keys
 from pipeline.hand_model import FINGERTIPS, HandModel
 from pipeline.metrics import key_press_scores_during_notes, motion_pressed_keys
-from pipeline.midi import Notes, Pedal, read_midi, write_midi
+from pipeline.midi import Notes, clip_pedals, cut_window, read_midi, write_midi
 from pipeline.pianist.performer import Performance3D, perform
 from pipeline.pianist.pose_solver import SIDES
 from pipeline.piano import GRAND, KEY_COUNT, key_under_point, press_depth
@@ -213,20 +213,12 @@ def _performance(options: DemoOptions, rng: np.random.Generator):
         notes = notes[keep]
     if len(notes) == 0:
         raise InputError(options.piece, "has no notes on the 88 keys to perform")
+    # The piece starts at its first note: a pedal pressed before it is down from that moment.
     start = float(notes.onset_s.min())
-    keep = notes.onset_s < start + options.seconds
-    if not np.any(keep):
-        raise InputError(options.piece, f"has no notes in the first {options.seconds:g} s")
-    notes = notes[keep]
-    hands = None if hands is None else hands[keep]
-    end = start + options.seconds
-    offset = np.minimum(notes.offset_s, end)
-    notes = Notes(notes.onset_s, np.maximum(offset, notes.onset_s), notes.pitch, notes.velocity)
-    shift = LEAD_IN_S - start
-    notes = notes.shifted(shift)
-    sustain = tuple(
-        Pedal(p.onset_s + shift, min(p.offset_s, end) + shift) for p in sustain if p.onset_s < end
+    keep, notes, sustain = cut_window(
+        notes, sustain, start, start + options.seconds, shift_s=LEAD_IN_S - start
     )
+    hands = None if hands is None else hands[keep]
     return notes, hands, sustain, warnings
 
 
@@ -312,7 +304,8 @@ def _write_all(
     (folder / "ground_truth").mkdir()
     save_calibration(folder / "calibration.toml", calibration)
     midi_notes = notes.shifted(-midi_offset_s)
-    midi_sustain = [Pedal(p.onset_s - midi_offset_s, p.offset_s - midi_offset_s) for p in sustain]
+    # MIDI time starts at 0 (the recorder's start): presses before it are clipped there.
+    midi_sustain = clip_pedals(sustain, midi_offset_s, frames / FPS, shift_s=-midi_offset_s)
     write_midi(folder / "performance.mid", midi_notes, sustain=midi_sustain, ticks_per_beat=3840)
     _write_detections(folder, options, joints, calibration, offsets, frame_counts, rng)
     _write_ground_truth(folder, motion, offsets, midi_offset_s)

@@ -20,6 +20,8 @@ from pipeline.midi import (
     Notes,
     Pedal,
     TempoMap,
+    clip_pedals,
+    cut_window,
     duration_weighted_roll,
     piano_roll,
     read_midi,
@@ -238,6 +240,29 @@ def test_sustain_pedal_intervals_per_channel(tmp_path: Path) -> None:
     assert len(perf.controls) == 8
     assert perf.controls.select(64).value.tolist() == [127, 100, 0, 64, 90, 63]
     assert perf.controls.track.tolist() == [1] * 8
+
+
+def test_pedal_presses_straddling_a_cut_are_clipped_to_it() -> None:
+    presses = [Pedal(-1.0, 0.5), Pedal(1.0, 3.0, 2), Pedal(4.0, 5.0), Pedal(0.2, 0.4)]
+    # Window [0, 2] moved to start at 10 s: the first press starts at the cut, the second ends
+    # at it, the third lies outside.
+    clipped = clip_pedals(presses, 0.0, 2.0, shift_s=10.0)
+    assert clipped == (Pedal(10.0, 10.5, 0), Pedal(11.0, 12.0, 2), Pedal(10.2, 10.4, 0))
+    with pytest.raises(ValueError, match="start_s <= end_s"):
+        clip_pedals(presses, 2.0, 1.0)
+
+
+def test_a_window_keeps_the_notes_struck_in_it_and_writes_as_midi(tmp_path: Path) -> None:
+    notes = Notes([12.6, 13.0, 14.5, 16.0], [13.5, 15.0, 14.9, 16.5], [60, 64, 67, 72])
+    # The pedal goes down 1.5 s before the first note (a recording with silence before it).
+    keep, part, pedal = cut_window(notes, [Pedal(11.1, 13.2)], 12.6, 14.6, shift_s=-12.6 + 0.25)
+    assert keep.tolist() == [True, True, True, False]
+    assert part.onset_s == pytest.approx([0.25, 0.65, 2.15])
+    assert part.offset_s == pytest.approx([1.15, 2.25, 2.25])  # the second is cut at the end
+    assert pedal == (Pedal(pytest.approx(0.25), pytest.approx(0.85), 0),)
+    write_midi(tmp_path / "window.mid", part, sustain=pedal)
+    back = read_midi(tmp_path / "window.mid")
+    assert len(back.notes) == 3 and back.sustain[0].onset_s == pytest.approx(0.25, abs=1e-3)
 
 
 def test_file_without_notes_reads_and_can_be_required_to_have_notes(tmp_path: Path) -> None:
