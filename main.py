@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
                               "session it cannot process and exits 2 at the end if there was one")
     process.add_argument("--stages", default="sync,triangulate,filter,fit,ik",
                          help="comma-separated stages to run, in pipeline order")
+    process.add_argument("--keep-sync", action="store_true",
+                         help="triangulate with the session's offsets even where sync could not "
+                              "trust them (otherwise process stops before triangulation)")
     process.add_argument("--force", action="store_true",
                          help="run the stages even when their results are up to date")
     process.set_defaults(handler=_process)
@@ -310,12 +313,12 @@ def _process(args: argparse.Namespace) -> int:
                 print(f"{name}: {line}", file=sys.stderr)
 
         try:
-            process_session(path, stages, force=args.force,
+            process_session(path, stages, force=args.force, keep_sync=args.keep_sync,
                             progress=Progress(_StderrProgress(name, step=0.1)), report=report)
         except InputError as error:
             if not batch:
                 raise
-            print(f"main.py process: {error}", file=sys.stderr)
+            _print_error("process", error)
             failed.append(path)
     if batch:
         done = len(args.session) - len(failed)
@@ -325,13 +328,19 @@ def _process(args: argparse.Namespace) -> int:
     return EXIT_BAD_INPUT if failed else EXIT_OK
 
 
+def _print_error(command: str, error: InputError) -> None:
+    """One line per problem (an unsynced session has one per camera)."""
+    for line in str(error).splitlines():
+        print(f"main.py {command}: {line}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     handler = getattr(args, "handler", _open_empty)
     try:
         return handler(args)
     except InputError as error:
-        print(f"main.py {args.command or 'open'}: {error}", file=sys.stderr)
+        _print_error(args.command or "open", error)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("main.py: interrupted", file=sys.stderr)

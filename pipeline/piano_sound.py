@@ -20,6 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import scipy.fft
+import scipy.signal
 
 #: Fixed output gain: a 10-note fortissimo chord peaks near 0.5 (docs/video.md).
 GAIN = 0.15
@@ -187,6 +188,56 @@ def add_room(
     out = _fractional_delay(signal, delay_s * rate) if delay_s else signal.copy()
     if noise_db is not None and n:
         out += _room_noise(n, rate, noise_db, seed)
+    return out.astype(np.float32)
+
+
+def reverberate(
+    signal: np.ndarray,
+    rate: int,
+    *,
+    t60_s: float = 0.7,
+    direct_to_reverberant_db: float = 0.0,
+    lowpass_hz: float | None = None,
+    seed: int = 0,
+) -> np.ndarray:
+    """A room and a microphone of their own: the direct sound, a diffuse tail, a tone colour.
+
+    Parameters
+    ----------
+    signal
+        ``(n,)`` the direct sound at the microphone.
+    rate
+        Sample rate (Hz).
+    t60_s
+        Time (s) for the tail to fall by 60 dB.
+    direct_to_reverberant_db
+        Energy of the direct sound over the tail's (dB): about 0 a metre or two from a piano in
+        a studio, negative farther away.
+    lowpass_hz
+        A first-order low-pass on half of the output (a duller microphone), or ``None``.
+    seed
+        Seeds the tail: two microphones in one room hear different tails.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n,)`` float32: the direct sound (unit gain, no delay) plus the tail, which starts
+        3 ms after it (the first reflections) as exponentially decaying noise.
+    """
+    x = np.asarray(signal, dtype=np.float64)
+    rng = np.random.default_rng([seed, 0x2E7B])
+    length = max(int(t60_s * rate), 1)
+    t = np.arange(length) / rate
+    tail = rng.standard_normal(length) * np.exp(-3 * np.log(10) * t / t60_s)
+    tail[: int(0.003 * rate)] = 0.0
+    energy = float(np.sum(tail**2))
+    if energy > 0:
+        tail *= np.sqrt(10 ** (-direct_to_reverberant_db / 10) / energy)
+    tail[0] = 1.0
+    out = scipy.signal.fftconvolve(x, tail)[: len(x)]
+    if lowpass_hz is not None:
+        sos = scipy.signal.butter(1, lowpass_hz, "lowpass", fs=rate, output="sos")
+        out = 0.5 * out + 0.5 * scipy.signal.sosfilt(sos, out)
     return out.astype(np.float32)
 
 

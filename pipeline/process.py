@@ -59,6 +59,8 @@ class _Context:
     force: bool
     outcomes: list[StageOutcome] = field(default_factory=list)
     keypoints: Any = None  # the session's checked 2D keypoints, when triangulation is asked for
+    keep_sync: bool = False  # triangulate even where sync could not trust an offset
+    sync_problems: list[str] | None = None  # one line per unsynced camera (None: not checked)
 
     def reload(self) -> None:
         self.capture = load_capture(self.root)
@@ -80,6 +82,7 @@ def process_session(
     stages: Sequence[str] = STAGES,
     *,
     force: bool = False,
+    keep_sync: bool = False,
     progress: Progress | None = None,
     report: Callable[[StageOutcome], None] | None = None,
     capture: Capture | None = None,
@@ -90,11 +93,16 @@ def process_session(
     may differ from ``session.json``): the stages run on it instead of on the saved file.
     Cancelling (through ``progress``) raises :class:`~pipeline.progress.Cancelled` between
     writes: the stages that finished keep their results, the one running writes nothing.
+
+    Triangulation is refused (:class:`~pipeline.sync.UnsyncedError`, one line per camera) while
+    a camera's offset could not be trusted: the sync stage could not measure it, or, in a
+    session without audio, the keypoints contradict it. ``keep_sync`` goes on with the
+    session's offsets as they are.
     """
     progress = progress or no_progress()
     capture = load_capture(path) if capture is None else capture
     check_videos(capture)
-    context = _Context(root=Path(path), capture=capture, force=force)
+    context = _Context(root=Path(path), capture=capture, force=force, keep_sync=keep_sync)
     context.root = context.capture.session.root
     chosen = [stage for stage in STAGES if stage in stages]
     if "triangulate" in chosen:
@@ -215,16 +223,26 @@ def stage_status(capture: Capture, stage: str) -> str:
 
 
 def _sync(context: _Context, progress: Progress) -> tuple[str, list[str]]:
-    from pipeline.sync import SyncOptions, sync_session, synced_offsets, write_sync_result
+    from pipeline.sync import (
+        SyncOptions,
+        sync_session,
+        synced_offsets,
+        unsynced_lines,
+        write_sync_result,
+    )
 
     session = context.capture.session
-    videos = [session.video_path(c) for c in session.cameras if session.video_path(c)]
-    if not videos:
-        return "kept", ["no videos, so no audio to synchronise from: kept the session's offsets"]
+    if not _has_videos(context.capture):
+        problems, notes = _kept_offsets_check(context.capture)
+        context.sync_problems = problems
+        return "kept", [
+            "no videos, so no audio to synchronise from: kept the session's offsets", *notes
+        ]
     inputs = stage_inputs(context.capture, "sync")
     options = SyncOptions()
     parameters = options.to_json_dict()
     if _fresh(context, "sync", inputs, parameters):
+        _sync_problems(context)
         return "up to date", []
     result = sync_session(context.capture, options=options, progress=progress)
     write_sync_result(context.root, result)
@@ -232,15 +250,68 @@ def _sync(context: _Context, progress: Progress) -> tuple[str, list[str]]:
     save_session(session)
     write_record(context.root, "sync", inputs, parameters)
     context.reload()
+    context.sync_problems = unsynced_lines(result, str(session.json_path))
     return "ran", _sync_lines(result)
+
+
+def _has_videos(capture: Capture) -> bool:
+    session = capture.session
+    return any(session.video_path(c) for c in session.cameras)
+
+
+def _kept_offsets_check(capture: Capture) -> tuple[list[str], list[str]]:
+    """Without audio, the session's offsets checked against its keypoints."""
+    from pipeline.sync import SyncInputs, check_kept_offsets, session_keypoints
+
+    keypoints = session_keypoints(capture)
+    if keypoints is None:
+        return [], []
+    return check_kept_offsets(SyncInputs.of(capture, keypoints))
+
+
+def _sync_problems(context: _Context) -> list[str]:
+    """The unsynced cameras' lines: from the sync result, or from the keypoints' check of a
+    session without videos (computed once per run)."""
+    from pipeline.sync import read_sync_result, unsynced_lines
+
+    if context.sync_problems is None:
+        capture = context.capture
+        if not _has_videos(capture):
+            context.sync_problems = _kept_offsets_check(capture)[0]
+        elif result_path(context.root, "sync").is_file():
+            result = read_sync_result(context.root)
+            context.sync_problems = unsynced_lines(result, str(capture.session.json_path))
+        else:
+            context.sync_problems = [
+                "the session has videos but was never synced: run the sync stage, or process "
+                "with --keep-sync to use its offsets as they are"
+            ]
+    return context.sync_problems
+
+
+def _check_sync(context: _Context) -> None:
+    """Refuse to triangulate on offsets that could not be trusted (unless ``keep_sync``)."""
+    from pipeline.sync import UnsyncedError
+
+    if context.keep_sync:
+        return
+    problems = _sync_problems(context)
+    if problems:
+        raise UnsyncedError(context.capture.session.json_path, problems)
 
 
 def _sync_lines(result) -> list[str]:
     lines = []
     for name, camera in result.cameras.items():
-        text = f"{name}: {camera.offset_frames:+.3f} frames, confidence {camera.confidence:.2f}"
-        if camera.method == "kept":
-            text += f", kept the session's offset ({camera.reason})"
+        text = f"{name}: {camera.offset_frames:+.3f} frames, {camera.method}"
+        if camera.synced:
+            text += f", confidence {camera.confidence:.2f}"
+            others = _estimates_text(camera)
+            text += f" ({others})" if others else ""
+        else:
+            text += f": NOT SYNCED, the session's offset stays ({camera.reason})"
+        if camera.synced and camera.reason:
+            text += f"; {camera.reason}"
         lines.append(text)
     midi = result.midi
     text = f"MIDI offset {midi.offset_s * 1000:+.1f} ms"
@@ -258,6 +329,7 @@ def _triangulate(context: _Context, progress: Progress) -> tuple[str, list[str]]
     inputs = stage_inputs(context.capture, "triangulate")
     if _fresh(context, "triangulate", inputs, {}):
         return "up to date", []
+    _check_sync(context)
     keypoints = context.keypoints
     if keypoints is None:
         keypoints = _load_keypoints(context.capture)
@@ -275,6 +347,16 @@ def _load_keypoints(capture: Capture):
     if session.keypoints2d_path is None:
         raise InputError(session.json_path, "'keypoints2d' is not set: run detection first")
     return load_keypoints2d(session.keypoints2d_path, session.cameras)
+
+
+def _estimates_text(camera) -> str:
+    """The other estimates of a synced camera, as ``midi +10.06, keypoints +10.02``."""
+    shown = [
+        f"{e.source} {e.offset_frames:+.2f}" + ("" if e.trusted else " untrusted")
+        for e in camera.estimates
+        if e.source != camera.method and e.offset_frames is not None
+    ]
+    return ", ".join(shown)
 
 
 def _triangulation_lines(result) -> list[str]:

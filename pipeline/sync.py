@@ -41,8 +41,9 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from enum import StrEnum
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -67,10 +68,15 @@ __all__ = [
     "AudioOnsets",
     "CameraSync",
     "Delay",
+    "Method",
     "MidiMatch",
     "MidiSync",
+    "OffsetEstimate",
+    "SyncInputs",
     "SyncOptions",
     "SyncResult",
+    "UnsyncedError",
+    "check_kept_offsets",
     "detect_onsets",
     "envelope_delay",
     "estimate_pitches",
@@ -79,13 +85,17 @@ __all__ = [
     "onset_lag",
     "read_sync_result",
     "refine_onset_times",
+    "session_keypoints",
+    "sync_recordings",
     "sync_session",
     "synced_offsets",
+    "unsynced_lines",
+    "waveform_delay",
     "write_sync_result",
 ]
 
 FORMAT = "furelise-sync"
-VERSION = 1
+VERSION = 2  # 2: per-camera estimates (audio, MIDI, keypoints); 1 reads too
 
 #: Samples per second of the onset envelope: sample ``k`` is centred at ``k / 1000`` s.
 ENVELOPE_RATE_HZ = 1000.0
@@ -101,6 +111,12 @@ FLUX_BAND_HZ = (30.0, 16000.0)
 SILENCE_DBFS = -80.0
 #: Onset times are refined on the audio high-passed above this (Hz).
 REFINE_HIGHPASS_HZ = 2000.0
+#: Camera-to-camera delays are measured on the audio resampled to this rate (Hz) ...
+ANALYSIS_RATE_HZ = 16_000
+#: ... over the frequencies where the piano's partials and hammers are (Hz) ...
+DELAY_BAND_HZ = (100.0, 7500.0)
+#: ... in blocks of the reference's audio this long (s): memory stays bounded on long recordings.
+DELAY_BLOCK_S = 20.0
 #: The envelopes in ``results/sync.json`` are resampled to this rate (Hz) at most ...
 DIAGNOSTIC_RATE_HZ = 200.0
 #: ... and to at most this many samples per camera; at most this many onsets per camera.
@@ -131,6 +147,13 @@ class SyncOptions:
         The largest ``|midi_offset_s|`` searched (s); ``None``: whatever the notes imply.
     min_matched_notes, min_matched_fraction
         The MIDI offset is kept when fewer audio notes match, or a smaller share of them.
+    min_midi_confidence
+        A camera's MIDI estimate is trusted when the candidate offsets of its match and of the
+        reference's are rated at least this (besides the matched notes and fraction above).
+    agreement_frames
+        Two estimates of a camera's offset agree when they lie this close (frames).
+    use_keypoints
+        Estimate the offsets from the 2D keypoints too (when the session has them).
     acoustic_correction
         Subtract each camera's sound travel time (from the calibration) from what it hears.
     sound_source_m
@@ -146,6 +169,9 @@ class SyncOptions:
     max_midi_offset_s: float | None = None
     min_matched_notes: int = 8
     min_matched_fraction: float = 0.25
+    min_midi_confidence: float = 0.1
+    agreement_frames: float = 0.5
+    use_keypoints: bool = True
     acoustic_correction: bool = True
     sound_source_m: tuple[float, float, float] = (0.0, 0.07, 0.0)
     speed_of_sound_m_s: float = 343.0
@@ -159,6 +185,52 @@ class SyncOptions:
 
 # --------------------------------------------------------------------------------------------
 # Results
+
+
+class Method(StrEnum):
+    """Where a camera's offset (or the MIDI offset) comes from."""
+
+    #: The reference camera: 0 by definition.
+    REFERENCE = "reference"
+    #: The cameras' audio cross-correlated (GCC-PHAT), refined on the paired onsets.
+    AUDIO = "audio"
+    #: Each camera's audio onsets matched to the MIDI notes (for the MIDI offset: the matched
+    #: notes of the synced cameras).
+    MIDI = "midi"
+    #: The 2D keypoints' epipolar agreement between the views (:mod:`pipeline.sync_keypoints`).
+    KEYPOINTS = "keypoints"
+    #: Not measured: the session's value stays (see the reason).
+    KEPT = "kept"
+
+
+#: The estimates of a camera's offset, most precise first: the one used is the first trusted one
+#: of the largest group that agrees.
+ESTIMATE_ORDER = (Method.AUDIO, Method.MIDI, Method.KEYPOINTS)
+
+
+@dataclass(frozen=True)
+class OffsetEstimate:
+    """One independent estimate of a camera's offset.
+
+    Attributes
+    ----------
+    source
+        :attr:`Method.AUDIO`, :attr:`Method.MIDI` or :attr:`Method.KEYPOINTS`.
+    offset_frames
+        The offset it gives (frames); ``None`` when it could not be made.
+    confidence
+        In [0, 1], the estimate's own rating (its best candidate against the next best).
+    trusted
+        Whether it passes its test (its confidence and support).
+    detail
+        What it rests on, or why it is not trusted (one phrase).
+    """
+
+    source: Method
+    offset_frames: float | None
+    confidence: float
+    trusted: bool
+    detail: str = ""
 
 
 @dataclass(frozen=True)
@@ -239,6 +311,8 @@ class CameraSync:
         Samples per second of ``envelope``.
     onsets
         The onsets found in its audio (camera clock), with pitches.
+    estimates
+        Every estimate that was tried (audio, MIDI, keypoints), whether used or not.
     """
 
     offset_frames: float
@@ -251,6 +325,16 @@ class CameraSync:
     envelope: NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
     envelope_rate_hz: float = DIAGNOSTIC_RATE_HZ
     onsets: AudioOnsets = field(default_factory=lambda: _no_onsets())
+    estimates: tuple[OffsetEstimate, ...] = ()
+
+    @property
+    def synced(self) -> bool:
+        """Measured (or the reference): not a kept value."""
+        return self.method != Method.KEPT
+
+    def estimate(self, source: Method) -> OffsetEstimate | None:
+        """The estimate from ``source``, if it was tried."""
+        return next((e for e in self.estimates if e.source == source), None)
 
 
 @dataclass(frozen=True)
@@ -383,6 +467,69 @@ def synced_offsets(result: SyncResult, current: SyncOffsets) -> SyncOffsets:
     )
 
 
+class UnsyncedError(InputError):
+    """Cameras whose offsets could not be trusted: one line per camera (the command prints
+    each on its own line)."""
+
+    def __init__(self, path: str | os.PathLike[str], lines: Sequence[str]) -> None:
+        self.lines = tuple(lines)
+        super().__init__(path, " | ".join(self.lines))
+
+    def __str__(self) -> str:
+        return "\n".join(f"{self.path}: {line}" for line in self.lines)
+
+
+def unsynced_lines(result: SyncResult, session_file: str) -> list[str]:
+    """One line per camera that the result left unsynced: what failed and how to set it."""
+    return [
+        f"{name} is not synced: {camera.reason}; "
+        + _by_hand(name, camera.offset_frames, session_file)
+        for name, camera in result.cameras.items()
+        if not camera.synced
+    ]
+
+
+def check_kept_offsets(
+    inputs: SyncInputs, options: SyncOptions | None = None
+) -> tuple[list[str], list[str]]:
+    """A session without audio keeps its offsets: check them against the keypoints.
+
+    Returns
+    -------
+    problems
+        One line per camera whose keypoints say, with confidence, another offset (farther than
+        ``agreement_frames``) than the session's.
+    notes
+        One line per camera saying what the keypoints found (agree, or cannot tell).
+    """
+    options = options or SyncOptions()
+    found = _keypoint_estimates(inputs, options)
+    problems, notes = [], []
+    for name in inputs.cameras[1:]:
+        kept = inputs.offsets.camera_offsets[name]
+        estimate = _keypoint_estimate(found.get(name, "the session has no keypoints"))
+        if not estimate.trusted:
+            notes.append(f"{name}: kept {kept:+.2f} frames; the keypoints cannot check it "
+                         f"({estimate.detail})")
+        elif abs(estimate.offset_frames - kept) <= options.agreement_frames:  # type: ignore[operator]
+            notes.append(f"{name}: kept {kept:+.2f} frames; the keypoints agree "
+                         f"({estimate.offset_frames:+.2f}, {estimate.detail})")
+        else:
+            problems.append(
+                f"{name}: the session's offset is {kept:+.2f} frames but its keypoints say "
+                f"{estimate.offset_frames:+.2f} ({estimate.detail}); "
+                + _by_hand(name, estimate.offset_frames, inputs.offsets_file)  # type: ignore[arg-type]
+            )
+    return problems, notes
+
+
+def _by_hand(name: str, frames: float, session_file: str) -> str:
+    return (
+        f"set sync.camera_offsets.{name} (frames; now {frames:+.2f}) in {session_file} or in the "
+        f"app's sync panel, then run process with --keep-sync"
+    )
+
+
 # --------------------------------------------------------------------------------------------
 # The stage
 
@@ -390,12 +537,14 @@ def synced_offsets(result: SyncResult, current: SyncOffsets) -> SyncOffsets:
 def sync_session(
     capture: Capture, *, options: SyncOptions | None = None, progress: Progress | None = None
 ) -> SyncResult:
-    """Find the camera offsets and the MIDI offset of a session from its videos' audio.
+    """Find the camera offsets and the MIDI offset of a session from its videos' audio, the MIDI
+    and the 2D keypoints.
 
     Parameters
     ----------
     capture
-        The session with its calibration (for the sound's travel times) and MIDI.
+        The session with its calibration (for the sound's travel times and the epipolar
+        geometry), MIDI and, when it has them, its keypoints.
     options
         The parameters (defaults: :class:`SyncOptions`).
     progress
@@ -411,38 +560,120 @@ def sync_session(
     ------
     InputError
         Naming the video when a video file cannot be read (missing, corrupt, truncated). A video
-        without an audio track is not an error: its camera keeps its offset.
+        without an audio track is not an error: its camera keeps its offset, or takes the
+        keypoints' estimate.
     """
     options = options or SyncOptions()
     progress = progress or no_progress()
     session = capture.session
-    names = list(session.cameras)
-    tracks: dict[str, _Track] = {}
+    audio: dict[str, tuple[NDArray[np.float32], int]] = {}
     reasons: dict[str, str] = {}
-    for i, name in enumerate(names):
-        progress(0.8 * i / len(names), f"reading the audio of {name}")
-        track = _analyse_camera(capture, name, reasons)
-        if track is not None:
-            tracks[name] = track
-    progress(0.8, "matching the cameras' audio")
-    cameras = _camera_results(capture, tracks, reasons, options)
+    for i, name in enumerate(session.cameras):
+        progress(0.7 * i / len(session.cameras), f"reading the audio of {name}")
+        recording = _read_camera_audio(capture, name, reasons)
+        if recording is not None:
+            audio[name] = recording
+    keypoints = session_keypoints(capture, reasons) if options.use_keypoints else None
+    inputs = SyncInputs.of(capture, keypoints)
+    return sync_recordings(inputs, audio, reasons, options=options, progress=progress)
+
+
+@dataclass(frozen=True)
+class SyncInputs:
+    """What the sync stage needs besides the audio.
+
+    Attributes
+    ----------
+    cameras
+        The session's cameras, the reference first.
+    fps
+        Frames per second of the common timeline.
+    calibration
+        The cameras (sound travel times, epipolar geometry).
+    notes
+        The MIDI notes on the keyboard (MIDI time, s).
+    offsets
+        The session's offsets: what a camera (or the MIDI) keeps when nothing is measured.
+    keypoints
+        Each camera's 2D detections on its own frames, or ``None`` (no keypoint estimate).
+    offsets_file
+        Where the offsets are set by hand (named in the messages).
+    """
+
+    cameras: tuple[str, ...]
+    fps: float
+    calibration: Any
+    notes: Notes
+    offsets: SyncOffsets
+    keypoints: Mapping[str, Any] | None = None
+    offsets_file: str = "session.json"
+
+    @classmethod
+    def of(cls, capture: Capture, keypoints: Mapping[str, Any] | None) -> SyncInputs:
+        """The inputs of a session (its MIDI notes on the keyboard)."""
+        session = capture.session
+        notes = capture.performance.notes
+        return cls(
+            cameras=tuple(session.cameras),
+            fps=session.fps,
+            calibration=capture.calibration,
+            notes=notes[notes.on_keyboard],
+            offsets=session.sync,
+            keypoints=keypoints,
+            offsets_file=str(session.json_path),
+        )
+
+
+def sync_recordings(
+    inputs: SyncInputs,
+    audio: Mapping[str, tuple[NDArray[np.float32], int]],
+    reasons: Mapping[str, str] | None = None,
+    *,
+    options: SyncOptions | None = None,
+    progress: Progress | None = None,
+) -> SyncResult:
+    """The sync stage on recordings in memory (what :func:`sync_session` reads from files).
+
+    Parameters
+    ----------
+    inputs
+        The cameras, calibration, MIDI notes, the session's offsets and keypoints.
+    audio
+        ``{camera: ((n,) float32 samples, rate Hz)}`` for the cameras whose audio is usable;
+        each on its camera's own clock (sample ``k`` at ``k / rate`` s, frame ``j`` at
+        ``j / fps``).
+    reasons
+        Why each camera left out of ``audio`` has none (shown in its result).
+    """
+    options = options or SyncOptions()
+    progress = progress or no_progress()
+    reasons = dict(reasons or {})
+    tracks: dict[str, _Track] = {}
+    for i, (name, (samples, rate)) in enumerate(audio.items()):
+        progress(0.7 + 0.1 * i / max(len(audio), 1), f"finding the onsets of {name}")
+        tracks[name] = _analyse_track(samples, rate)
+    progress(0.8, "matching the cameras")
+    cameras = _camera_results(inputs, tracks, reasons, options)
     progress(0.9, "matching the audio to the MIDI")
-    midi = _midi_result(capture, tracks, cameras, options)
+    midi = _midi_result(inputs, tracks, cameras, options)
     progress(1.0, "sync done")
-    return SyncResult(fps=session.fps, reference=names[0], cameras=cameras, midi=midi)
+    return SyncResult(fps=inputs.fps, reference=inputs.cameras[0], cameras=cameras, midi=midi)
 
 
 @dataclass(frozen=True)
 class _Track:
-    """One camera's audio, analysed (the samples themselves are not kept)."""
+    """One camera's audio, analysed (the full-rate samples are not kept)."""
 
     envelope: NDArray[np.float32]
     onsets: AudioOnsets
     duration_s: float
+    analysis: NDArray[np.float32]  # the audio at ANALYSIS_RATE_HZ, for the delays
 
 
-def _analyse_camera(capture: Capture, name: str, reasons: dict[str, str]) -> _Track | None:
-    """The camera's envelope and onsets, or ``None`` with ``reasons[name]`` saying why."""
+def _read_camera_audio(
+    capture: Capture, name: str, reasons: dict[str, str]
+) -> tuple[NDArray[np.float32], int] | None:
+    """The camera's audio and its rate, or ``None`` with ``reasons[name]`` saying why."""
     path = capture.session.video_path(name)
     if path is None:
         reasons[name] = "the session has no video for this camera"
@@ -459,11 +690,45 @@ def _analyse_camera(capture: Capture, name: str, reasons: dict[str, str]) -> _Tr
         shown = "all zeros" if math.isinf(level) else f"RMS {level:.0f} dBFS"
         reasons[name] = f"the audio of {path.name} is silent ({shown})"
         return None
+    return samples, rate
+
+
+def session_keypoints(
+    capture: Capture, reasons: dict[str, str] | None = None
+) -> Mapping[str, Any] | None:
+    """The session's 2D keypoints, or ``None`` (without them, or when they cannot be read:
+    the triangulation stage says why in its own line)."""
+    from pipeline.timeline import load_keypoints2d
+
+    path = capture.session.keypoints2d_path
+    if path is None:
+        return None
+    try:
+        return load_keypoints2d(path, capture.session.cameras)
+    except InputError as error:
+        if reasons is not None:
+            reasons["keypoints"] = str(error)
+        return None
+
+
+def _analyse_track(samples: NDArray[np.float32], rate: int) -> _Track:
     envelope = onset_envelope(samples, rate)
     onsets = refine_onset_times(samples, rate, detect_onsets(envelope))
     pitches = estimate_pitches(samples, rate, onsets.time_s)
     onsets = AudioOnsets(onsets.time_s, onsets.strength, pitches)
-    return _Track(envelope=envelope, onsets=onsets, duration_s=len(samples) / rate)
+    return _Track(
+        envelope=envelope,
+        onsets=onsets,
+        duration_s=len(samples) / rate,
+        analysis=_resampled(samples, rate, ANALYSIS_RATE_HZ),
+    )
+
+
+def _resampled(samples: NDArray[np.float32], rate: int, to_rate: int) -> NDArray[np.float32]:
+    """The audio at ``to_rate`` (polyphase, anti-aliased)."""
+    common = math.gcd(int(rate), int(to_rate))
+    out = scipy.signal.resample_poly(samples, to_rate // common, int(rate) // common)
+    return out.astype(np.float32)
 
 
 def _rms_dbfs(samples: NDArray[np.float32]) -> float:
@@ -472,78 +737,271 @@ def _rms_dbfs(samples: NDArray[np.float32]) -> float:
 
 
 def _camera_results(
-    capture: Capture, tracks: dict[str, _Track], reasons: dict[str, str], options: SyncOptions
+    inputs: SyncInputs, tracks: dict[str, _Track], reasons: dict[str, str], options: SyncOptions
 ) -> dict[str, CameraSync]:
     """Every camera's result, in the session's order.
 
-    The reference camera's confidence is the best of the others' (its audio is only as
-    trustworthy as something else agrees with it), or 1 when no other camera has audio.
+    The reference camera's confidence is the best of the others' (its offset is only as
+    trustworthy as something else agrees with it): 0 when no other camera is synced, 1 when it
+    is the only camera.
     """
-    session = capture.session
-    names = list(session.cameras)
+    names = inputs.cameras
     reference = names[0]
-    acoustic = _acoustic_delays(capture, options)
-    manual = session.sync.camera_offsets
-    results: dict[str, CameraSync] = {}
-    for name in names:
-        track = tracks.get(name)
-        if track is None:
-            reason = reasons.get(name, "no audio")
-            results[name] = CameraSync(manual[name], 0.0, "kept", reason, **_display(track))
-        elif reference not in tracks:
-            reason = f"the reference camera {reference} has no usable audio ({reasons[reference]})"
-            results[name] = CameraSync(manual[name], 0.0, "kept", reason, **_display(track))
-        elif name != reference:
-            relative = acoustic[name] - acoustic[reference]
-            results[name] = _camera_offset(
-                tracks[reference],
-                track,
-                relative,
-                acoustic[name],
-                manual[name],
-                session.fps,
-                options,
-            )
-    if reference in tracks:
-        others = [results[n].confidence for n in names[1:] if n in tracks]
-        results[reference] = CameraSync(
-            0.0,
-            max(others, default=1.0),
-            "audio",
-            lag_s=0.0,
-            acoustic_delay_s=acoustic[reference],
-            **_display(tracks[reference]),
-        )
+    acoustic = _acoustic_delays(inputs, options)
+    context = _Estimating(
+        reference=tracks.get(reference),
+        reference_midi=_own_clock_match(
+            tracks.get(reference), acoustic[reference], inputs, options
+        ),
+        keypoints=_keypoint_estimates(inputs, options),
+        inputs=inputs,
+        options=options,
+    )
+    results = {
+        name: _camera_result(name, tracks.get(name), acoustic, context, reasons)
+        for name in names[1:]
+    }
+    others = [c.confidence for c in results.values() if c.synced]
+    results[reference] = CameraSync(
+        0.0,
+        max(others, default=0.0 if results else 1.0),
+        Method.REFERENCE,
+        lag_s=0.0,
+        acoustic_delay_s=acoustic[reference] if reference in tracks else 0.0,
+        **_display(tracks.get(reference)),
+    )
     return {name: results[name] for name in names}
 
 
-def _camera_offset(
-    reference: _Track,
-    track: _Track,
-    relative_acoustic_s: float,
-    acoustic_s: float,
-    manual_frames: float,
-    fps: float,
-    options: SyncOptions,
+@dataclass(frozen=True)
+class _Estimating:
+    """What every camera's estimates are made against."""
+
+    reference: _Track | None
+    reference_midi: MidiMatch | None
+    keypoints: dict[str, Any]  # camera -> KeypointOffset, or a str: why there is none
+    inputs: SyncInputs
+    options: SyncOptions
+
+
+def _camera_result(
+    name: str,
+    track: _Track | None,
+    acoustic: dict[str, float],
+    context: _Estimating,
+    reasons: dict[str, str],
 ) -> CameraSync:
-    delay = envelope_delay(
-        reference.envelope,
-        track.envelope,
+    """One non-reference camera: its estimates, and the offset of the ones that agree."""
+    inputs, options = context.inputs, context.options
+    reference = inputs.cameras[0]
+    relative_s = acoustic[name] - acoustic[reference]
+    estimates = [
+        _audio_estimate(name, track, context, relative_s, reasons),
+        _midi_estimate(name, track, acoustic[name], context, reasons),
+        _keypoint_estimate(context.keypoints.get(name, "the session has no keypoints")),
+    ]
+    chosen, note = choose_estimate(estimates, options.agreement_frames)
+    shown = _display(track)
+    manual = inputs.offsets.camera_offsets[name]
+    if chosen is None:
+        return CameraSync(manual, 0.0, Method.KEPT, note, estimates=tuple(estimates), **shown)
+    offset, lag_s, paired = _refined_offset(chosen, track, context, relative_s)
+    return CameraSync(
+        offset,
+        chosen.confidence,
+        chosen.source,
+        note,
+        lag_s,
+        acoustic[name] if track is not None else 0.0,
+        onsets_matched=paired,
+        estimates=tuple(estimates),
+        **shown,
+    )
+
+
+def choose_estimate(
+    estimates: Sequence[OffsetEstimate], agreement_frames: float
+) -> tuple[OffsetEstimate | None, str]:
+    """The estimate to use, and a note: why none (``None``), or which trusted one disagreed.
+
+    The trusted estimates are grouped by agreement (within ``agreement_frames`` of each other);
+    the largest group wins and gives its most precise member (:data:`ESTIMATE_ORDER`). Two
+    groups of the same size are a conflict: nothing is used.
+    """
+    trusted = [e for e in estimates if e.trusted and e.offset_frames is not None]
+    if not trusted:
+        tried = "; ".join(f"{e.source}: {e.detail}" for e in estimates if e.detail)
+        return None, f"no estimate can be trusted ({tried})"
+    groups = [
+        frozenset(
+            i
+            for i, other in enumerate(trusted)
+            if abs(other.offset_frames - e.offset_frames) <= agreement_frames  # type: ignore[operator]
+        )
+        for e in trusted
+    ]
+    size = max(len(g) for g in groups)
+    winners = {g for g in groups if len(g) == size}
+    if len(winners) > 1:
+        shown = ", ".join(f"{e.source} {e.offset_frames:+.2f}" for e in trusted)
+        return None, f"the estimates disagree ({shown} frames)"
+    group = [trusted[i] for i in sorted(next(iter(winners)))]
+    chosen = min(group, key=lambda e: ESTIMATE_ORDER.index(e.source))
+    outside = [e for e in trusted if e not in group]
+    note = ", ".join(f"{e.source} says {e.offset_frames:+.2f} frames" for e in outside)
+    return chosen, (f"outvoted: {note}" if note else "")
+
+
+def _refined_offset(
+    chosen: OffsetEstimate, track: _Track | None, context: _Estimating, relative_s: float
+) -> tuple[float, float | None, int]:
+    """The chosen estimate's offset (frames), the audio lag (s) it means and the onset pairs
+    behind it.
+
+    A MIDI or keypoint estimate is refined on the two cameras' paired audio onsets when enough
+    of them pair up near it (the audio's own peak may have been unsure, or another camera's);
+    the audio estimate is refined already.
+    """
+    fps = context.inputs.fps
+    offset = float(chosen.offset_frames)  # type: ignore[arg-type]
+    if track is None or context.reference is None:
+        return offset, None, 0
+    coarse_s = offset / fps + relative_s
+    lag_s, paired = onset_lag(context.reference.onsets, track.onsets, coarse_s)
+    if chosen.source == Method.AUDIO:
+        return offset, coarse_s, paired
+    fewest = min(len(track.onsets), len(context.reference.onsets))
+    refined = fps * (lag_s - relative_s)
+    if paired >= max(5, 0.3 * fewest) and abs(refined - offset) <= context.options.agreement_frames:
+        return refined, lag_s, paired
+    return offset, coarse_s, 0
+
+
+def _audio_estimate(
+    name: str, track: _Track | None, context: _Estimating, relative_s: float, reasons
+) -> OffsetEstimate:
+    """The camera's audio cross-correlated with the reference's (GCC-PHAT)."""
+    options = context.options
+    missing = _missing_audio(name, track, context, reasons)
+    if missing:
+        return OffsetEstimate(Method.AUDIO, None, 0.0, False, missing)
+    delay = waveform_delay(
+        context.reference.analysis,  # type: ignore[union-attr]
+        track.analysis,  # type: ignore[union-attr]
+        ANALYSIS_RATE_HZ,
         max_lag_s=options.max_camera_offset_s,
         exclusion_s=options.exclusion_s,
     )
-    shown = _display(track)
+    lag_s, paired = onset_lag(context.reference.onsets, track.onsets, delay.lag_s)  # type: ignore[union-attr]
+    offset = context.inputs.fps * (lag_s - relative_s)
     if delay.confidence < options.min_confidence:
-        reason = (
+        detail = (
             f"its audio does not match the reference camera's clearly enough "
             f"(confidence {delay.confidence:.2f} < {options.min_confidence:g})"
         )
-        return CameraSync(manual_frames, delay.confidence, "kept", reason, delay.lag_s, **shown)
-    lag_s, matched = onset_lag(reference.onsets, track.onsets, delay.lag_s)
-    offset = fps * (lag_s - relative_acoustic_s)
-    return CameraSync(
-        offset, delay.confidence, "audio", "", lag_s, acoustic_s, onsets_matched=matched, **shown
+        return OffsetEstimate(Method.AUDIO, offset, delay.confidence, False, detail)
+    detail = f"correlation peak {delay.confidence:.2f}, refined on {paired} onset pairs"
+    return OffsetEstimate(Method.AUDIO, offset, delay.confidence, True, detail)
+
+
+def _missing_audio(name: str, track: _Track | None, context: _Estimating, reasons) -> str:
+    """Why the camera's audio cannot be compared with the reference's ('' when it can)."""
+    if track is None:
+        return reasons.get(name, "no audio")
+    if context.reference is None:
+        reference = context.inputs.cameras[0]
+        return (
+            f"the reference camera {reference} has no usable audio "
+            f"({reasons.get(reference, 'no audio')})"
+        )
+    return ""
+
+
+def _own_clock_match(
+    track: _Track | None, acoustic_s: float, inputs: SyncInputs, options: SyncOptions
+) -> MidiMatch | None:
+    """The camera's onsets (on its own clock, less the sound's travel) matched to the MIDI."""
+    if track is None or len(inputs.notes) == 0 or len(track.onsets) == 0:
+        return None
+    return match_midi(track.onsets.shifted(-acoustic_s), inputs.notes, options)
+
+
+def _midi_estimate(
+    name: str, track: _Track | None, acoustic_s: float, context: _Estimating, reasons
+) -> OffsetEstimate:
+    """The camera's onsets and the reference's, each matched to the MIDI (the paper's A.1 per
+    camera): the difference of the two MIDI offsets on their own clocks is the camera's."""
+    missing = _missing_audio(name, track, context, reasons)
+    if not missing and len(context.inputs.notes) == 0:
+        missing = "the MIDI file has no notes on the keyboard"
+    if missing:
+        return OffsetEstimate(Method.MIDI, None, 0.0, False, missing)
+    own = _own_clock_match(track, acoustic_s, context.inputs, context.options)
+    ref = context.reference_midi
+    if own is None or ref is None or not math.isfinite(own.offset_s) or not math.isfinite(
+        ref.offset_s
+    ):
+        return OffsetEstimate(Method.MIDI, None, 0.0, False, "no audio onset matches the MIDI")
+    offset = context.inputs.fps * (own.offset_s - ref.offset_s)
+    confidence = min(own.confidence, ref.confidence)
+    problem = _midi_match_problem(own, context.options) or _midi_match_problem(
+        ref, context.options, "the reference's "
     )
+    if not problem and confidence < context.options.min_midi_confidence:
+        problem = (
+            f"another MIDI offset matches almost as many notes (confidence {confidence:.2f} < "
+            f"{context.options.min_midi_confidence:g})"
+        )
+    if problem:
+        return OffsetEstimate(Method.MIDI, offset, confidence, False, problem)
+    detail = (
+        f"{own.matched_notes} of {own.midi_notes} notes matched "
+        f"(the reference: {ref.matched_notes} of {ref.midi_notes})"
+    )
+    return OffsetEstimate(Method.MIDI, offset, confidence, True, detail)
+
+
+def _midi_match_problem(match: MidiMatch, options: SyncOptions, whose: str = "") -> str:
+    if match.matched_notes < options.min_matched_notes or (
+        match.matched_fraction < options.min_matched_fraction
+    ):
+        return (
+            f"too few of {whose}audio onsets match the MIDI ({match.matched_onsets} of "
+            f"{match.audio_onsets}, {match.matched_notes} notes)"
+        )
+    return ""
+
+
+def _keypoint_estimates(inputs: SyncInputs, options: SyncOptions) -> dict[str, Any]:
+    """Each non-reference camera's :class:`~pipeline.sync_keypoints.KeypointOffset`, or why
+    there is none."""
+    from pipeline.sync_keypoints import keypoint_offsets
+
+    names = inputs.cameras
+    if inputs.keypoints is None:
+        return {name: "the session has no keypoints" for name in names}
+    if names[0] not in inputs.keypoints:
+        return {name: f"the reference camera {names[0]} has no keypoints" for name in names}
+    return keypoint_offsets(
+        inputs.keypoints,
+        inputs.calibration,
+        names,
+        max_offset_frames=options.max_camera_offset_s * inputs.fps,
+    )
+
+
+def _keypoint_estimate(found: Any) -> OffsetEstimate:
+    if isinstance(found, str):
+        return OffsetEstimate(Method.KEYPOINTS, None, 0.0, False, found)
+    if found.trusted:
+        detail = (
+            f"epipolar error {found.error_px:.1f} px, {found.second_px:.1f} px at the next-best "
+            f"offset"
+        )
+    else:
+        detail = found.problem()
+    return OffsetEstimate(Method.KEYPOINTS, found.offset_frames, found.confidence, found.trusted,
+                          detail)
 
 
 def onset_lag(
@@ -593,16 +1051,15 @@ def onset_lag(
     return coarse_lag_s + float(np.median(diff[close])), int(close.sum())
 
 
-def _acoustic_delays(capture: Capture, options: SyncOptions) -> dict[str, float]:
+def _acoustic_delays(inputs: SyncInputs, options: SyncOptions) -> dict[str, float]:
     """The sound's travel time (s) from the piano to each camera (0 without correction)."""
-    names = capture.session.cameras
     if not options.acoustic_correction:
-        return {name: 0.0 for name in names}
+        return {name: 0.0 for name in inputs.cameras}
     source = np.asarray(options.sound_source_m, dtype=np.float64)
     return {
-        name: float(np.linalg.norm(capture.calibration[name].center - source))
+        name: float(np.linalg.norm(inputs.calibration[name].center - source))
         / options.speed_of_sound_m_s
-        for name in names
+        for name in inputs.cameras
     }
 
 
@@ -645,25 +1102,22 @@ def _no_onsets() -> AudioOnsets:
 
 
 def _midi_result(
-    capture: Capture,
+    inputs: SyncInputs,
     tracks: dict[str, _Track],
     cameras: dict[str, CameraSync],
     options: SyncOptions,
 ) -> MidiSync:
-    manual = capture.session.sync.midi_offset_s
-    fps = capture.session.fps
-    notes = capture.performance.notes
-    notes = notes[notes.on_keyboard]
-    usable = [n for n, c in cameras.items() if c.method == "audio" and n in tracks]
+    manual = inputs.offsets.midi_offset_s
+    usable = [n for n, c in cameras.items() if c.synced and n in tracks and len(tracks[n].onsets)]
     if not usable:
-        return MidiSync(manual, "kept", "no camera has usable audio")
-    if len(notes) == 0:
-        return MidiSync(manual, "kept", "the MIDI file has no notes on the keyboard")
+        return MidiSync(manual, Method.KEPT, "no synced camera has usable audio")
+    if len(inputs.notes) == 0:
+        return MidiSync(manual, Method.KEPT, "the MIDI file has no notes on the keyboard")
     matches = {}
     for name in usable:
         camera = cameras[name]
-        to_common = -camera.offset_frames / fps - camera.acoustic_delay_s
-        matches[name] = match_midi(tracks[name].onsets.shifted(to_common), notes, options)
+        to_common = -camera.offset_frames / inputs.fps - camera.acoustic_delay_s
+        matches[name] = match_midi(tracks[name].onsets.shifted(to_common), inputs.notes, options)
     return _combine_midi(matches, manual, options)
 
 
@@ -771,7 +1225,8 @@ def _within(t: NDArray, lo: float, hi: float, margin: float) -> NDArray[np.bool_
 
 
 def _audio_notes(onsets: AudioOnsets) -> _AudioNotes:
-    pitches = np.asarray(onsets.pitches, dtype=np.int64).reshape(len(onsets), -1)
+    pitches = np.asarray(onsets.pitches, dtype=np.int64)
+    pitches = pitches.reshape(len(onsets), pitches.shape[-1] if pitches.ndim == 2 else 1)
     known = pitches >= 0
     unknown = np.flatnonzero(~known.any(axis=1))
     rows, cols = np.nonzero(known)
@@ -1033,6 +1488,81 @@ def envelope_delay(
     corr = scipy.fft.irfft(np.conj(scipy.fft.rfft(a, size)) * scipy.fft.rfft(b, size), size)
     lags = np.arange(-max_lag, max_lag + 1)
     values = corr[lags % size] / norm
+    return _rated_peak(values, lags, rate_hz, exclusion_s)
+
+
+def waveform_delay(
+    reference: ArrayLike,
+    other: ArrayLike,
+    rate: int,
+    *,
+    max_lag_s: float,
+    exclusion_s: float = 0.05,
+    band_hz: tuple[float, float] = DELAY_BAND_HZ,
+    block_s: float = DELAY_BLOCK_S,
+) -> Delay:
+    """How much later the sound of ``other`` arrives than that of ``reference``: GCC-PHAT.
+
+    Parameters
+    ----------
+    reference, other
+        ``(n,)`` and ``(m,)`` mono audio at ``rate`` (Hz), each on its own clock; both are the
+        same piano heard from two places (any gains, rooms and noise).
+    rate
+        Their sample rate (Hz); :data:`ANALYSIS_RATE_HZ` is the cheapest.
+    max_lag_s
+        Lags (s) searched: ``-max_lag_s .. max_lag_s``.
+    exclusion_s
+        Half-width (s) of the zone around the best peak outside which the second-best is taken.
+    band_hz
+        The frequencies (Hz) that take part.
+    block_s
+        The reference is cut into blocks this long (s); each block's correlation with the part of
+        ``other`` it can reach is computed by FFT, and the blocks' correlations are summed.
+
+    Returns
+    -------
+    Delay
+        ``other(t + lag_s) ~ reference(t)``, refined between samples by a parabola;
+        ``confidence = 1 - second / best`` of the summed correlation.
+
+    Notes
+    -----
+    The generalized cross-correlation with the phase transform whitens the cross-spectrum (each
+    frequency counts by its phase alone), so the correlation is a sharp peak at the delay of the
+    waveforms. An onset envelope has no pitch: on a regular rhythm (an Alberti bass, a
+    quantized arpeggio), the envelopes shifted by one beat agree almost as well as at the true
+    lag (0.87 against 0.98 on a Mozart sonata), while the waveforms a beat apart are other notes.
+    Summing blocks bounds the FFTs' memory to a block, at any recording length.
+    """
+    a = np.asarray(reference, dtype=np.float32).ravel()
+    b = np.asarray(other, dtype=np.float32).ravel()
+    max_lag = min(round(max_lag_s * rate), len(a) + len(b) - 2)
+    if max_lag < 1 or not np.any(a) or not np.any(b):
+        return Delay(0.0, 0.0, 0.0, 0.0)
+    block = max(min(round(block_s * rate), len(a)), 1)
+    size = scipy.fft.next_fast_len(block + 2 * max_lag, real=True)
+    freqs = np.fft.rfftfreq(size, 1.0 / rate)
+    band = (freqs >= band_hz[0]) & (freqs <= band_hz[1])
+    # other[t + lag] for t in the block and |lag| <= max_lag: zeros outside the recording.
+    padded = np.concatenate(
+        [np.zeros(max_lag, np.float32), b, np.zeros(max_lag + block, np.float32)]
+    )
+    values = np.zeros(2 * max_lag + 1)
+    for start in range(0, len(a), block):
+        spectrum = np.conj(scipy.fft.rfft(a[start : start + block], size))
+        spectrum *= scipy.fft.rfft(padded[start : start + block + 2 * max_lag], size)
+        magnitude = np.abs(spectrum)
+        whitened = np.where(band & (magnitude > 0), spectrum / np.maximum(magnitude, 1e-30), 0)
+        values += scipy.fft.irfft(whitened, size)[: 2 * max_lag + 1]
+    lags = np.arange(-max_lag, max_lag + 1)
+    return _rated_peak(values, lags, rate, exclusion_s)
+
+
+def _rated_peak(
+    values: NDArray[np.float64], lags: NDArray[np.int64], rate_hz: float, exclusion_s: float
+) -> Delay:
+    """The highest value of a correlation over ``lags`` (samples), refined and rated."""
     best = int(np.argmax(values))
     peak = float(values[best])
     far = np.abs(lags - lags[best]) > exclusion_s * rate_hz
@@ -1342,7 +1872,7 @@ def _camera_to_json(camera: CameraSync) -> dict[str, Any]:
     return {
         "offset_frames": camera.offset_frames,
         "confidence": camera.confidence,
-        "method": camera.method,
+        "method": str(camera.method),
         "reason": camera.reason,
         "lag_s": camera.lag_s,
         "acoustic_delay_s": camera.acoustic_delay_s,
@@ -1352,6 +1882,16 @@ def _camera_to_json(camera: CameraSync) -> dict[str, Any]:
         "onset_times_s": [round(float(t), 5) for t in onsets.time_s],
         "onset_strength": _rounded(onsets.strength, 4),
         "onset_pitches": [[int(p) for p in row if p >= 0] for row in onsets.pitches],
+        "estimates": [
+            {
+                "source": str(e.source),
+                "offset_frames": _finite_or_none(e.offset_frames),
+                "confidence": e.confidence,
+                "trusted": e.trusted,
+                "detail": e.detail,
+            }
+            for e in camera.estimates
+        ],
     }
 
 
@@ -1413,4 +1953,14 @@ def _camera_from_json(data: dict[str, Any]) -> CameraSync:
         envelope=np.asarray(data.get("envelope", []), dtype=np.float32),
         envelope_rate_hz=float(data.get("envelope_rate_hz", DIAGNOSTIC_RATE_HZ)),
         onsets=onsets,
+        estimates=tuple(
+            OffsetEstimate(
+                Method(e["source"]),
+                None if e.get("offset_frames") is None else float(e["offset_frames"]),
+                float(e.get("confidence", 0.0)),
+                bool(e.get("trusted", False)),
+                str(e.get("detail", "")),
+            )
+            for e in data.get("estimates", [])
+        ),
     )

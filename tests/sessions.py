@@ -6,8 +6,14 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from pipeline.calibration import Calibration, Camera, intrinsic_matrix, look_at, save_calibration
 from pipeline.midi import Notes, write_midi
+from pipeline.piano_sound import add_room
+from pipeline.video import VideoWriter, probe_video
+
+RATE = 48000
 
 
 def make_calibration(cameras, size=(640, 360)) -> Calibration:
@@ -36,3 +42,21 @@ def write_minimal_session(folder: Path, cameras=("cam0", "cam1", "cam2"), **extr
     write_midi(folder / "performance.mid", notes)
     save_calibration(folder / "calibration.toml", make_calibration(cameras))
     return folder
+
+
+def rewrite_video(path, audio: np.ndarray | None, rate: int = RATE) -> None:
+    """Replace a video by one of the same frame count and size (black frames) with ``audio``."""
+    info = probe_video(path)
+    width, height = info.size
+    black = np.zeros((height, width, 3), np.uint8)
+    frames = info.frame_count
+    audio_rate = None if audio is None else rate
+    with VideoWriter(path, 59.94, (width, height), audio_rate=audio_rate) as writer:
+        if audio is not None:
+            writer.write_audio(audio)
+        for _ in range(frames):
+            writer.write_frame(black)
+
+
+def room_noise(seconds: float, seed: int, level_db: float = -50.0) -> np.ndarray:
+    return add_room(np.zeros(round(seconds * RATE)), RATE, noise_db=level_db, seed=seed)

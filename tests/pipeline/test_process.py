@@ -12,6 +12,7 @@ from pipeline.evaluation import evaluate_session
 from pipeline.midi import Notes, write_midi
 from pipeline.process import parse_stages, process_session
 from pipeline.results import result_path
+from pipeline.sync import UnsyncedError
 from tests.test_cli import run_main
 
 STAGES = ["triangulate", "filter", "fit", "ik"]
@@ -141,7 +142,10 @@ def test_stage_status_follows_the_edited_capture(processed, tmp_path):
     assert stage_status(edited, "triangulate") == "fresh"
     edited.session.sync.camera_offsets["cam1"] += 1.0
     assert stage_status(edited, "triangulate") == "stale"
-    outcomes = process_session(folder, ["triangulate", "ik"], capture=edited)
+    # Off by a frame from what the keypoints say: refused, unless kept on purpose.
+    with pytest.raises(UnsyncedError, match="cam1: the session's offset is"):
+        process_session(folder, ["triangulate", "ik"], capture=edited)
+    outcomes = process_session(folder, ["triangulate", "ik"], capture=edited, keep_sync=True)
     assert [o.status for o in outcomes] == ["ran", "ran"]
     assert stage_status(edited, "triangulate") == "fresh"
     # the saved session still has the old offsets, so for it the new results are stale
@@ -156,3 +160,73 @@ def test_a_missing_result_has_status_missing(small_synthetic_session):
     capture = load_capture(small_synthetic_session)
     assert not result_path(small_synthetic_session, "fit").exists()
     assert stage_status(capture, "fit") == "missing"
+
+
+# ----------------------------------------------------------------------------------------------
+# Never triangulated out of step without saying so
+
+
+@pytest.fixture()
+def deaf_camera_session(small_video_session, tmp_path):
+    """cam2 hears only room noise and its keypoints are scrambled in time: nothing can sync it."""
+    import numpy as np
+
+    from tests.sessions import rewrite_video, room_noise
+
+    folder = tmp_path / "deaf"
+    shutil.copytree(small_video_session, folder)
+    video = folder / "videos" / "cam2.mp4"
+    rewrite_video(video, room_noise(1.6, seed=99))  # not any camera's noise
+    path = folder / "keypoints2d.npz"
+    with np.load(path) as data:
+        arrays = dict(data)
+    order = np.random.default_rng(0).permutation(len(arrays["cam2/xy"]))
+    arrays["cam2/xy"], arrays["cam2/score"] = arrays["cam2/xy"][order], arrays["cam2/score"][order]
+    np.savez(path, **arrays)
+    return folder
+
+
+def test_process_refuses_an_unsynced_camera_with_one_line_and_keeps_it_on_request(
+    deaf_camera_session,
+):
+    result = run_main("process", str(deaf_camera_session))
+    assert result.returncode == 2, result.stderr
+    errors = [line for line in result.stderr.splitlines() if line.startswith("main.py process:")]
+    assert len(errors) == 1, result.stderr
+    assert "cam2 is not synced" in errors[0] and "--keep-sync" in errors[0]
+    assert "sync.camera_offsets.cam2" in errors[0] and "session.json" in errors[0]
+    for source in ("audio:", "midi:", "keypoints:"):
+        assert source in errors[0]
+    assert not result_path(deaf_camera_session, "triangulate").exists()
+    # The other cameras were synced and saved; the sync result says what failed.
+    saved = json.loads((deaf_camera_session / "session.json").read_text(encoding="utf-8"))
+    truth = json.loads((deaf_camera_session / "ground_truth" / "sync.json").read_text())
+    for name in ("cam1", "cam3", "cam4"):
+        assert saved["sync"]["camera_offsets"][name] == pytest.approx(
+            truth["camera_offsets"][name], abs=0.05
+        )
+    again = run_main("process", str(deaf_camera_session))
+    assert again.returncode == 2 and "sync: up to date" in again.stderr
+    kept = run_main("process", str(deaf_camera_session), "--keep-sync")
+    assert kept.returncode == 0, kept.stderr
+    assert result_path(deaf_camera_session, "ik").is_file()
+
+
+def test_a_session_without_video_whose_offset_contradicts_its_keypoints_is_refused(
+    small_synthetic_session, tmp_path
+):
+    folder = tmp_path / "wrong"
+    shutil.copytree(small_synthetic_session, folder)
+    data = json.loads((folder / "session.json").read_text(encoding="utf-8"))
+    true_offset = data["sync"]["camera_offsets"]["cam3"]
+    data["sync"]["camera_offsets"]["cam3"] = true_offset + 6.0
+    (folder / "session.json").write_text(json.dumps(data), encoding="utf-8")
+    with pytest.raises(UnsyncedError) as refused:
+        process_session(folder, ["sync", "triangulate"])
+    (line,) = refused.value.lines
+    assert line.startswith("cam3: the session's offset is")
+    said = float(line.split("keypoints say ")[1].split()[0])
+    assert said == pytest.approx(true_offset, abs=0.3)
+    outcomes = process_session(folder, ["sync", "triangulate"], keep_sync=True)
+    assert [o.status for o in outcomes] == ["kept", "ran"]
+    assert any("the keypoints agree" in line for line in outcomes[0].lines)

@@ -30,11 +30,8 @@ from pipeline.sync import (
     synced_offsets,
     write_sync_result,
 )
-from pipeline.video import VideoWriter, probe_video, read_audio
-from tests.sessions import write_minimal_session
-
-RATE = 48000
-
+from pipeline.video import probe_video, read_audio
+from tests.sessions import RATE, rewrite_video, room_noise, write_minimal_session
 
 # --------------------------------------------------------------------------------------------
 # Sessions
@@ -66,21 +63,6 @@ def copy_session(source, target):
     return target
 
 
-def rewrite_video(path, audio: np.ndarray | None, rate: int = RATE) -> None:
-    """Replace a video by one of the same frame count (black frames) with ``audio``."""
-    frames = probe_video(path).frame_count
-    black = np.zeros((64, 64, 3), np.uint8)
-    with VideoWriter(path, 59.94, (64, 64), audio_rate=None if audio is None else rate) as writer:
-        if audio is not None:
-            writer.write_audio(audio)
-        for _ in range(frames):
-            writer.write_frame(black)
-
-
-def room_noise(seconds: float, seed: int, level_db: float = -50.0) -> np.ndarray:
-    return add_room(np.zeros(round(seconds * RATE)), RATE, noise_db=level_db, seed=seed)
-
-
 # --------------------------------------------------------------------------------------------
 # Demo sessions: the offsets against the ground truth
 
@@ -90,9 +72,16 @@ def test_camera_offsets_match_the_ground_truth(demo_session, demo_result):
     assert list(demo_result.camera_offsets) == list(expected)
     for name, frames in expected.items():
         camera = demo_result.cameras[name]
-        assert camera.method == "audio", camera.reason
+        expected_method = "reference" if name == demo_result.reference else "audio"
+        assert camera.method == expected_method, camera.reason
         assert camera.offset_frames == pytest.approx(frames, abs=0.1)
         assert camera.confidence > 0.5
+        if name != demo_result.reference:
+            # Every estimate was made, trusted, and agrees with the truth.
+            for source in ("audio", "midi", "keypoints"):
+                estimate = camera.estimate(source)
+                assert estimate is not None and estimate.trusted, (source, estimate)
+                assert estimate.offset_frames == pytest.approx(frames, abs=0.3), source
     assert demo_result.camera_offsets[demo_result.reference] == 0.0
 
 
@@ -192,46 +181,74 @@ def test_session_without_videos_keeps_its_offsets(tmp_path):
     capture = load_capture(folder)
     result = sync_session(capture)
     assert result.camera_offsets == manual["camera_offsets"]
-    assert set(result.method.values()) == {"kept"}
-    assert all("no video" in c.reason for c in result.cameras.values())
+    assert set(result.method.values()) == {"reference", "kept"}
+    others = [c for name, c in result.cameras.items() if name != result.reference]
+    assert all("no video" in c.reason for c in others)
     assert all(c.confidence == 0.0 for c in result.cameras.values())
     assert result.midi.method == "kept" and result.midi.reason
     assert result.midi_offset_s == 0.3
 
 
-def test_camera_without_usable_audio_keeps_its_offset(demo_session, tmp_path):
-    """cam1's video has no audio track, cam2 hears only room noise; cam0 still gives the MIDI."""
+@pytest.fixture()
+def deaf_session(demo_session, tmp_path):
+    """cam1's video has no audio track, cam2 hears only room noise; hand-set offsets."""
     session = copy_session(demo_session, tmp_path / "deaf")
     seconds = probe_video(session / "videos" / "cam2.mp4").duration_s
     rewrite_video(session / "videos" / "cam1.mp4", None)
     rewrite_video(session / "videos" / "cam2.mp4", room_noise(seconds, seed=5))
-    manual = {"cam0": 0.0, "cam1": 3.25, "cam2": -7.5}
     data = json.loads((session / "session.json").read_text(encoding="utf-8"))
-    data["sync"]["camera_offsets"] = manual
+    data["sync"]["camera_offsets"] = {"cam0": 0.0, "cam1": 3.25, "cam2": -7.5}
     (session / "session.json").write_text(json.dumps(data), encoding="utf-8")
-    result = sync_session(load_capture(session))
+    return session
+
+
+def test_camera_without_usable_audio_keeps_its_offset_without_keypoints(deaf_session):
+    result = sync_session(load_capture(deaf_session), options=SyncOptions(use_keypoints=False))
     cam1, cam2 = result.cameras["cam1"], result.cameras["cam2"]
     assert cam1.method == "kept" and "no audio track" in cam1.reason
     assert cam1.confidence == 0.0 and cam1.offset_frames == 3.25
     assert cam2.method == "kept" and "confidence" in cam2.reason
-    assert cam2.confidence < SyncOptions().min_confidence and cam2.offset_frames == -7.5
-    assert result.cameras["cam0"].method == "audio"
+    assert cam2.estimate("audio").confidence < SyncOptions().min_confidence
+    assert cam2.offset_frames == -7.5
+    assert result.cameras["cam0"].method == "reference"
     assert result.midi.method == "audio"
     assert result.midi.cameras == ("cam0",)
-    assert result.midi.offset_s == pytest.approx(truth(demo_session)["midi_offset_s"], abs=0.002)
+    assert result.midi.offset_s == pytest.approx(truth(deaf_session)["midi_offset_s"], abs=0.002)
 
 
-def test_silent_reference_keeps_every_offset(demo_session, tmp_path):
+def test_camera_without_usable_audio_takes_the_keypoints_offset(deaf_session):
+    result = sync_session(load_capture(deaf_session))
+    expected = truth(deaf_session)["camera_offsets"]
+    for name in ("cam1", "cam2"):
+        camera = result.cameras[name]
+        assert camera.method == "keypoints", camera.reason
+        assert camera.offset_frames == pytest.approx(expected[name], abs=0.3)
+        assert not camera.estimate("audio").trusted and not camera.estimate("midi").trusted
+    assert "no audio track" in result.cameras["cam1"].estimate("audio").detail
+    assert result.midi.method == "audio"
+    assert result.midi.offset_s == pytest.approx(truth(deaf_session)["midi_offset_s"], abs=0.002)
+
+
+def test_silent_reference_keeps_every_offset_without_keypoints(demo_session, tmp_path):
     session = copy_session(demo_session, tmp_path / "silent")
     seconds = probe_video(session / "videos" / "cam0.mp4").duration_s
     rewrite_video(session / "videos" / "cam0.mp4", np.zeros(round(seconds * RATE)))
     capture = load_capture(session)
-    result = sync_session(capture)
+    result = sync_session(capture, options=SyncOptions(use_keypoints=False))
     assert result.camera_offsets == capture.session.sync.camera_offsets
-    assert "silent" in result.cameras["cam0"].reason
-    assert result.cameras["cam0"].confidence == 0.0
-    assert all("reference camera cam0" in result.cameras[c].reason for c in ("cam1", "cam2"))
+    for name in ("cam1", "cam2"):
+        assert result.cameras[name].method == "kept"
+        assert "reference camera cam0" in result.cameras[name].reason
+        assert "silent" in result.cameras[name].reason
     assert result.midi.method == "kept"
+
+    # With the keypoints, the cameras are synced without the reference's audio, and the MIDI
+    # offset follows from their own audio.
+    result = sync_session(capture)
+    for name, frames in truth(session)["camera_offsets"].items():
+        assert result.camera_offsets[name] == pytest.approx(frames, abs=0.3)
+    assert result.midi.method == "audio"
+    assert result.midi.offset_s == pytest.approx(truth(session)["midi_offset_s"], abs=0.008)
 
 
 def test_corrupt_video_is_an_input_error_naming_it(demo_session, tmp_path):
