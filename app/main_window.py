@@ -816,15 +816,48 @@ class MainWindow(QMainWindow):
     def run_sync(self) -> None:
         self._start("Auto-sync", pipeline_actions.sync)
 
-    def run_stage(self, stage: str) -> None:
+    def run_stage(self, stage: str, keep_sync: bool = False) -> None:
         name = next(name for name, s in STAGE_ACTIONS.items() if s == stage)
-        self._start(name, pipeline_actions.stages, [stage], True)
+        self._start(
+            name,
+            pipeline_actions.stages,
+            [stage],
+            True,
+            keep_sync,
+            on_success=lambda result: self._apply_or_ask(
+                result, lambda: self.run_stage(stage, True)
+            ),
+        )
 
     def run_evaluate(self) -> None:
         self._start("Evaluate", pipeline_actions.evaluate)
 
-    def run_all(self) -> None:
-        self._start("Run All", pipeline_actions.run_all)
+    def run_all(self, keep_sync: bool = False) -> None:
+        self._start(
+            "Run All",
+            pipeline_actions.run_all,
+            keep_sync,
+            on_success=lambda result: self._apply_or_ask(result, lambda: self.run_all(True)),
+        )
+
+    def _apply_or_ask(self, result: ActionResult, again) -> str:
+        """Apply a job's result; when triangulation was refused for unsynced cameras, say why
+        (the sync panel shows it too) and offer to go on with the offsets as they are."""
+        line = self._apply_result(result)
+        if not result.unsynced:
+            return line
+        self._show_sync_result()
+        answer = QMessageBox.question(
+            self,
+            "Cameras not synced",
+            "\n\n".join(result.unsynced)
+            + "\n\nTriangulate with the offsets as they are now in the sync panel?",
+            QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.Cancel,
+            QMessageBox.StandardButton.Cancel,
+        )
+        if answer == QMessageBox.StandardButton.Yes:
+            QTimer.singleShot(0, again)  # once this job's bookkeeping is done
+        return line
 
     def run_detect(self) -> None:
         import onnxruntime

@@ -47,12 +47,16 @@ class ActionResult:
         A new evaluation report, or ``None``.
     results_changed
         Whether result files were written (the views reload them).
+    unsynced
+        One line per camera whose offset could not be trusted, when triangulation was refused
+        for them (the window asks whether to go on with the offsets as they are).
     """
 
     lines: tuple[str, ...]
     offsets: SyncOffsets | None = None
     report: dict[str, Any] | None = None
     results_changed: bool = False
+    unsynced: tuple[str, ...] = ()
 
 
 def sync(capture: Capture, progress: Progress) -> ActionResult:
@@ -91,15 +95,32 @@ def _sync_line(result) -> str:
     return f"{text}, {midi.matched_notes} of {midi.midi_notes} notes matched"
 
 
-def stages(capture: Capture, names: list[str], force: bool, progress: Progress) -> ActionResult:
-    """Run pipeline stages on the document as edited (``force``: even when up to date)."""
+def stages(
+    capture: Capture, names: list[str], force: bool, keep_sync: bool, progress: Progress
+) -> ActionResult:
+    """Run pipeline stages on the document as edited (``force``: even when up to date;
+    ``keep_sync``: triangulate even where an offset could not be trusted)."""
     from pipeline.process import describe, process_session
+    from pipeline.sync import UnsyncedError
 
-    outcomes = process_session(
-        capture.session.root, names, force=force, progress=progress, capture=capture
-    )
+    try:
+        outcomes = process_session(
+            capture.session.root,
+            names,
+            force=force,
+            keep_sync=keep_sync,
+            progress=progress,
+            capture=capture,
+        )
+    except UnsyncedError as refused:
+        return _refused(refused)
     ran = any(outcome.status == "ran" for outcome in outcomes)
     return ActionResult(tuple(describe(outcomes)), results_changed=ran)
+
+
+def _refused(refused) -> ActionResult:
+    lines = ("Triangulation refused: a camera's offset could not be trusted", *refused.lines)
+    return ActionResult(lines, unsynced=refused.lines)
 
 
 def evaluate(capture: Capture, progress: Progress) -> ActionResult:
@@ -113,13 +134,13 @@ def evaluate(capture: Capture, progress: Progress) -> ActionResult:
     return ActionResult((_evaluation_line(report),), report=report)
 
 
-def run_all(capture: Capture, progress: Progress) -> ActionResult:
+def run_all(capture: Capture, keep_sync: bool, progress: Progress) -> ActionResult:
     """Sync (when never synced and there are videos), every stage that is not up to date, and
-    the evaluation, in one job."""
+    the evaluation, in one job (``keep_sync``: see :func:`stages`)."""
     from pipeline.evaluation import evaluate_session
     from pipeline.process import describe, process_session
     from pipeline.results import result_path
-    from pipeline.sync import sync_session, synced_offsets, write_sync_result
+    from pipeline.sync import UnsyncedError, sync_session, synced_offsets, write_sync_result
 
     session = capture.session
     lines: list[str] = []
@@ -133,9 +154,18 @@ def run_all(capture: Capture, progress: Progress) -> ActionResult:
         session.sync = copy.deepcopy(offsets)
         lines.append(_sync_line(result))
     stages = ["triangulate", "filter", "fit", "ik"]
-    outcomes = process_session(
-        session.root, stages, progress=_part(progress, 0.2, 0.95), capture=capture
-    )
+    try:
+        outcomes = process_session(
+            session.root,
+            stages,
+            keep_sync=keep_sync,
+            progress=_part(progress, 0.2, 0.95),
+            capture=capture,
+        )
+    except UnsyncedError as refused:
+        result = _refused(refused)
+        return ActionResult(tuple(lines) + result.lines, offsets=offsets,
+                            results_changed=offsets is not None, unsynced=result.unsynced)
     lines += describe(outcomes)
     report = evaluate_session(session.root, capture=capture)
     write_evaluation(session.root, report)

@@ -77,7 +77,7 @@ def run(argv: list[str], *, scrub: bool) -> None:
         start = time.perf_counter()
         stages = ["triangulate", "filter", "fit", "ik"]
         window.jobs.run_in_process(
-            "All stages", pipeline_actions.stages, (window.document.snapshot(), stages, True)
+            "All stages", pipeline_actions.stages, (window.document.snapshot(), stages, True, True)
         )
         loop.exec()
         seconds = time.perf_counter() - start

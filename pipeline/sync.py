@@ -481,12 +481,19 @@ class UnsyncedError(InputError):
 
 def unsynced_lines(result: SyncResult, session_file: str) -> list[str]:
     """One line per camera that the result left unsynced: what failed and how to set it."""
-    return [
+    lines = [
         f"{name} is not synced: {camera.reason}; "
         + _by_hand(name, camera.offset_frames, session_file)
         for name, camera in result.cameras.items()
         if not camera.synced
     ]
+    if result.midi.method == Method.KEPT:
+        lines.append(
+            f"the MIDI offset is not synced: {result.midi.reason}; set sync.midi_offset_s "
+            f"(s; now {result.midi.offset_s:+.3f}) in {session_file} or in the app's sync panel, "
+            f"then run process with --keep-sync"
+        )
+    return lines
 
 
 def check_kept_offsets(
@@ -966,7 +973,7 @@ def _midi_match_problem(match: MidiMatch, options: SyncOptions, whose: str = "")
         match.matched_fraction < options.min_matched_fraction
     ):
         return (
-            f"too few of {whose}audio onsets match the MIDI ({match.matched_onsets} of "
+            f"too few of {whose or 'its '}audio onsets match the MIDI ({match.matched_onsets} of "
             f"{match.audio_onsets}, {match.matched_notes} notes)"
         )
     return ""

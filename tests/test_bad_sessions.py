@@ -80,7 +80,10 @@ def _cut_video(path, frames: int) -> None:
 def test_a_video_shorter_than_its_keypoints_is_reported(small_video_session, tmp_path):
     folder = _copy(small_video_session, tmp_path)
     _cut_video(folder / "videos" / "cam1.mp4", 30)
-    result = run_main("process", str(folder), "--stages", "triangulate")
+    # Never synced: triangulating its zero offsets is refused unless they are kept on purpose.
+    refused = run_main("process", str(folder), "--stages", "triangulate")
+    assert refused.returncode == 2 and "was never synced" in refused.stderr
+    result = run_main("process", str(folder), "--stages", "triangulate", "--keep-sync")
     assert result.returncode == 0, result.stderr
     assert "cam1.mp4: 30 frames, but keypoints2d.npz has" in result.stderr
     assert "detections after that are not used" in result.stderr

@@ -193,9 +193,11 @@ class SyncStatus(NamedTuple):
         In [0, 1]: a camera's correlation confidence; for the MIDI, the share of its notes that
         the offset matched (see :func:`sync_status`).
     method
-        ``"audio"`` (measured) or ``"kept"`` (the session's value).
+        How the offset was measured (``"audio"``, ``"midi"``, ``"keypoints"``, ``"reference"``)
+        or ``"kept"``: not synced, the session's value stays.
     detail
-        Why the value was kept, or a note on the measurement ('' for none).
+        Why the value was kept, or a note on the measurement ('' for none): for a camera, what
+        each estimate said.
     """
 
     confidence: float
@@ -205,9 +207,7 @@ class SyncStatus(NamedTuple):
 
 def sync_status(result: SyncResult) -> tuple[dict[str, SyncStatus], SyncStatus]:
     """The per-camera and MIDI statuses of a sync result, for :meth:`SyncPanel.set_sync_result`."""
-    cameras = {
-        name: SyncStatus(c.confidence, c.method, c.reason) for name, c in result.cameras.items()
-    }
+    cameras = {name: _camera_status(c) for name, c in result.cameras.items()}
     midi = result.midi
     if midi.method != "audio" or midi.reason:
         return cameras, SyncStatus(midi.confidence, midi.method, midi.reason)
@@ -220,6 +220,21 @@ def sync_status(result: SyncResult) -> tuple[dict[str, SyncStatus], SyncStatus]:
         detail += f", {midi.residual_ms:.1f} ms RMS"
     detail += f"; the next-best offset matches {1.0 - midi.confidence:.0%} as many"
     return cameras, SyncStatus(share, midi.method, detail)
+
+
+def _camera_status(camera) -> SyncStatus:
+    """A camera's status: each estimate's offset (✓ trusted, ✗ not), then the note or reason."""
+    shown = [
+        f"{e.source} {e.offset_frames:+.2f} {'✓' if e.trusted else '✗'}"
+        for e in camera.estimates
+        if e.offset_frames is not None
+    ]
+    parts = [" · ".join(shown)] if shown else []
+    if camera.method == "kept":
+        parts.insert(0, f"not synced: {camera.reason}; set the offset by hand")
+    elif camera.reason:
+        parts.append(camera.reason)
+    return SyncStatus(camera.confidence, camera.method, " — ".join(parts))
 
 
 # --------------------------------------------------------------------------------------------
@@ -825,14 +840,17 @@ def _show_status(label: QLabel, status: tuple[float, str, str] | None) -> None:
         return
     confidence, method, detail = status
     if method == "kept":
-        color = FAIR
+        color = BAD
     elif confidence >= GOOD_CONFIDENCE:
         color = GOOD
     elif confidence >= FAIR_CONFIDENCE:
         color = FAIR
     else:
         color = BAD
-    text = f'<span style="color:{color.name()}">●</span> {confidence:.2f} · {method}'
+    if method == "kept":
+        text = f'<span style="color:{color.name()}">● not synced</span>'
+    else:
+        text = f'<span style="color:{color.name()}">●</span> {confidence:.2f} · {method}'
     if detail:
         text += f' <span style="color:gray">— {detail}</span>'
     label.setText(text)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -318,6 +319,35 @@ def test_run_all_on_a_fresh_session(window_on, qtbot, small_synthetic_session, t
     assert window.data.motion is not None and window.data.motion.stage == "ik"
     assert "ik ✓" in window.stage_label.text()
     assert window.quality_panel.report()["f1_after_ik"] > 0.8
+
+
+def test_run_all_asks_before_triangulating_an_unsynced_camera(
+    window_on, qtbot, small_synthetic_session, tmp_path, monkeypatch
+):
+    """cam3 is set six frames off what its keypoints say: Run All stops and asks; on Yes it
+    triangulates with the offsets as set."""
+    from PySide6.QtWidgets import QMessageBox
+
+    folder = tmp_path / "off"
+    shutil.copytree(small_synthetic_session, folder)
+    data = json.loads((folder / "session.json").read_text(encoding="utf-8"))
+    data["sync"]["camera_offsets"]["cam3"] += 6.0
+    (folder / "session.json").write_text(json.dumps(data), encoding="utf-8")
+    window = window_on(folder)
+    asked = []
+
+    def answer(parent, title, text, *args):
+        asked.append(text)
+        return QMessageBox.StandardButton.Yes
+
+    monkeypatch.setattr(QMessageBox, "question", answer)
+    with qtbot.waitSignal(window.jobs.finished, timeout=JOB_TIMEOUT_MS):
+        window.run_all_action.trigger()
+    assert len(asked) == 1 and "cam3: the session's offset is" in asked[0]
+    assert not result_path(folder, "triangulate").exists()
+    qtbot.waitUntil(lambda: result_path(folder, "ik").exists(), timeout=JOB_TIMEOUT_MS)
+    qtbot.waitUntil(lambda: not window.jobs.busy, timeout=JOB_TIMEOUT_MS)
+    assert len(asked) == 1
 
 
 def test_a_cancelled_job_writes_nothing(window_on, qtbot, small_synthetic_session, tmp_path):

@@ -192,11 +192,13 @@ def test_process_refuses_an_unsynced_camera_with_one_line_and_keeps_it_on_reques
     result = run_main("process", str(deaf_camera_session))
     assert result.returncode == 2, result.stderr
     errors = [line for line in result.stderr.splitlines() if line.startswith("main.py process:")]
-    assert len(errors) == 1, result.stderr
-    assert "cam2 is not synced" in errors[0] and "--keep-sync" in errors[0]
-    assert "sync.camera_offsets.cam2" in errors[0] and "session.json" in errors[0]
+    (camera,) = [line for line in errors if "cam" in line.split("session.json: ")[1][:5]]
+    assert "cam2 is not synced" in camera and "--keep-sync" in camera
+    assert "sync.camera_offsets.cam2" in camera and "session.json" in camera
     for source in ("audio:", "midi:", "keypoints:"):
-        assert source in errors[0]
+        assert source in camera
+    # 1.5 s hold too few notes for the MIDI offset: it is the only other line.
+    assert all(line is camera or "the MIDI offset is not synced" in line for line in errors)
     assert not result_path(deaf_camera_session, "triangulate").exists()
     # The other cameras were synced and saved; the sync result says what failed.
     saved = json.loads((deaf_camera_session / "session.json").read_text(encoding="utf-8"))

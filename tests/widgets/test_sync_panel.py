@@ -12,7 +12,7 @@ from PySide6.QtWidgets import QApplication
 
 from pipeline.midi import Notes
 from pipeline.session import SyncOffsets
-from pipeline.sync import CameraSync, MidiSync, SyncResult
+from pipeline.sync import CameraSync, Method, MidiSync, OffsetEstimate, SyncResult
 from widgets.sync_panel import (
     SyncPanel,
     SyncStatus,
@@ -143,6 +143,7 @@ def test_sync_status_is_shown_with_its_reason(panel):
         (0.6, "audio", "40/42 notes matched"),
     )
     assert "0.91 · audio" in panel.rows["cam1"].status.text()
+    assert "not synced" in panel.rows["cam2"].status.text()
     assert "no audio track" in panel.rows["cam2"].status.text()
     assert "40/42 notes matched" in panel.midi_row.status.text()
     assert panel.rows["cam0"].status.text() == ""
@@ -153,15 +154,34 @@ def test_sync_status_of_a_sync_result():
         FPS,
         "cam0",
         {
-            "cam0": CameraSync(0.0, 1.0, "audio"),
-            "cam1": CameraSync(4.0, 0.1, "kept", "does not match the reference"),
+            "cam0": CameraSync(0.0, 1.0, "reference"),
+            "cam1": CameraSync(4.0, 0.0, "kept", "no estimate can be trusted", estimates=(
+                OffsetEstimate(Method.AUDIO, 7.5, 0.1, False, "confidence 0.10 < 0.3"),
+                OffsetEstimate(Method.MIDI, None, 0.0, False, "no audio onset matches"),
+            )),
+            "cam2": CameraSync(-3.0, 0.9, "midi", "outvoted: keypoints says +1.00 frames",
+                               estimates=(
+                OffsetEstimate(Method.AUDIO, -3.02, 0.2, False, "unsure"),
+                OffsetEstimate(Method.MIDI, -3.0, 0.9, True, "30 of 32 notes"),
+                OffsetEstimate(Method.KEYPOINTS, 1.0, 0.5, True, "epipolar error 3 px"),
+            )),
         },
         MidiSync(0.2, "audio", matched_notes=30, midi_notes=32, residual_ms=1.25, confidence=0.7),
     )
     cameras, midi = sync_status(result)
     assert cameras == {
-        "cam0": SyncStatus(1.0, "audio", ""),
-        "cam1": SyncStatus(0.1, "kept", "does not match the reference"),
+        "cam0": SyncStatus(1.0, "reference", ""),
+        "cam1": SyncStatus(
+            0.0,
+            "kept",
+            "not synced: no estimate can be trusted; set the offset by hand — audio +7.50 ✗",
+        ),
+        "cam2": SyncStatus(
+            0.9,
+            "midi",
+            "audio -3.02 ✗ · midi -3.00 ✓ · keypoints +1.00 ✓ — outvoted: keypoints says +1.00 "
+            "frames",
+        ),
     }
     # The MIDI row shows the share of its notes matched; the candidate confidence is a detail.
     detail = "30/32 notes matched, 1.2 ms RMS; the next-best offset matches 30% as many"
