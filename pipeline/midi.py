@@ -61,6 +61,7 @@ __all__ = [
     "clip_pedals",
     "cut_window",
     "duration_weighted_roll",
+    "note_frames",
     "pedal_intervals",
     "piano_roll",
     "read_midi",
@@ -1209,6 +1210,15 @@ def _note_frames(
     first[short] = nearest
     end[short] = nearest + 1
     return first, end, notes.key[keep].astype(np.int64)
+
+
+def note_frames(notes: Notes, fps: float, start_s: float = 0.0) -> tuple[NDArray, NDArray]:
+    """``(first, end)``, (n,) int64 each: the frames ``[first, end)`` each note holds in
+    :func:`piano_roll` (frame ``i`` at ``start_s + i / fps``), for notes on the keyboard."""
+    if not np.all(notes.on_keyboard):
+        raise ValueError("note_frames needs notes on the 88 keys only")
+    first, end, _ = _note_frames(notes, fps, start_s)
+    return first, end
 
 
 def _frame_count(n_frames: int | None, end: NDArray[np.int64]) -> int:

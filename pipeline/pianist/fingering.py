@@ -33,7 +33,8 @@ class FingeringCosts:
     """Weights of the ergonomic cost, in units of "one white key of hand shift".
 
     Spans are in white-key pitches (23.5 mm at ``hand_scale`` 1) between the lower and the higher
-    finger of a right hand: ``max_span[(1, 5)] = 8.5`` lets an average hand take a ninth.
+    finger of a right hand: ``max_span[(1, 5)] = 7.5`` lets an average hand take an octave on
+    any keys, not a ninth (a wider chord is rolled, :mod:`pipeline.pianist.articulation`).
     """
 
     white_pitch_m: float = 0.0235
@@ -54,20 +55,23 @@ class FingeringCosts:
     # on white keys it cannot both reach forward onto a black key and hold its own.
     ring_on_black: float = 0.8
     busy_finger: float = 60.0
+    overreach: float = 40.0
     held_stretch: float = 25.0
     approach_s: float = 0.09
+    # What the hand model presses with both fingers (IK on a held two-note chord, average hand):
+    # the thumb reaches an octave from any finger, a ninth from none.
     max_span: dict[tuple[int, int], float] = field(
         default_factory=lambda: {
-            (1, 2): 5.5,
-            (1, 3): 6.5,
+            (1, 2): 7.0,
+            (1, 3): 7.5,
             (1, 4): 7.5,
-            (1, 5): 8.5,
-            (2, 3): 2.2,
-            (2, 4): 4.0,
-            (2, 5): 5.5,
-            (3, 4): 2.3,
-            (3, 5): 3.8,
-            (4, 5): 2.4,
+            (1, 5): 7.5,
+            (2, 3): 2.8,
+            (2, 4): 4.2,
+            (2, 5): 5.8,
+            (3, 4): 2.8,
+            (3, 5): 4.4,
+            (4, 5): 3.2,
         }
     )
     # How far (white pitches) the thumb may pass under a finger, or a finger cross over it.
@@ -194,14 +198,19 @@ def _widest_five(k: int) -> NDArray[np.int64]:
 
 
 def _span_penalty(x, states, costs: FingeringCosts, scale: float) -> NDArray[np.float64]:
-    """inf for states whose finger pairs span more than a hand can; 0 otherwise."""
+    """(m,) the cost of the finger pairs of each state that span more than a hand can.
+
+    ``overreach`` per white key beyond a pair's limit: a chord out of every state's reach still
+    gets the fingering that misses it least (the performer rolls it). Two fingers on one key
+    are impossible (inf).
+    """
     penalty = np.zeros(len(states))
     k = states.shape[1]
     for a, b in itertools.combinations(range(k), 2):
         span = (x[b] - x[a]) / (costs.white_pitch_m * scale)
         limit = np.array([costs.max_span[(int(fa), int(fb))] for fa, fb in states[:, [a, b]]])
-        # Chord notes need distinct, ordered places: two fingers cannot share a key.
-        penalty[(span > limit) | (span <= 0.0)] = np.inf
+        penalty += costs.overreach * np.maximum(span - limit, 0.0)
+        penalty[span <= 0.0] = np.inf
     return penalty
 
 
@@ -226,7 +235,10 @@ def _viterbi(events: list[_Event], costs: FingeringCosts, scale: float) -> list[
             costs,
             scale,
         )
-        candidates = total[:, None] + step + unary[i][None, :]
+        # An event no state can play (two notes on one key) must not choose its predecessor
+        # by index: every state of it then costs the same.
+        here = unary[i] if np.any(np.isfinite(unary[i])) else np.zeros_like(unary[i])
+        candidates = total[:, None] + step + here[None, :]
         best = np.argmin(candidates, axis=0)
         total = _feasible(candidates[best, np.arange(len(best))])
         busy = [_merge_busy(busy[b], events[i], s) for b, s in zip(best, states[i], strict=True)]

@@ -49,6 +49,7 @@ class TouchParams:
     hand_lead_s: float = 0.06
     hand_smooth_s: float = 0.05
     finger_spacing: float = 0.0235
+    idle_hand_x: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -129,7 +130,9 @@ def _natural_offsets(hand: int, scale: float, touch: TouchParams) -> NDArray[np.
 def _hand_centre(times_s, onset_s, key, finger, natural, touch, geometry) -> NDArray[np.float64]:
     """(F, 3) where the hand is: the x its fingering implies, planned ahead and smoothed."""
     if len(key) == 0:
-        return np.tile([0.0, 0.03, 0.0], (len(times_s), 1))
+        # A hand with nothing to play rests on its own side, clear of the other hand.
+        side = -1.0 if natural[1] > 0 else 1.0
+        return np.tile([side * touch.idle_hand_x, 0.03, 0.0], (len(times_s), 1))
     targets = key_target_point(key, geometry=geometry)
     implied_x = targets[:, 0] - natural[finger]
     order = np.argsort(onset_s, kind="stable")

@@ -81,8 +81,10 @@ __all__ = [
     "CorpusSolver",
     "PieceReport",
     "Score",
+    "ScorePerformance",
     "bach_chorales",
     "exercise_scores",
+    "perform_score",
     "score_from_exercise",
     "score_from_midi",
     "write_corpus",
@@ -776,6 +778,74 @@ def _job(
     return job, dropped
 
 
+@dataclass(frozen=True, eq=False)
+class ScorePerformance:
+    """One source performed as the corpus performs it, in this process, nothing written.
+
+    Attributes
+    ----------
+    notes
+        The notes as performed (``plan.notes``: rolls and early releases), on the motion clock
+        (frame ``i`` at ``i / FPS`` seconds).
+    sustain
+        The pedal presses on that clock.
+    plan
+        Hands, fingering and fingertip targets.
+    dofs, joints
+        (F, 2, 27) degrees of freedom and (F, 2, 21, 3) joints (metres) of both hands.
+    betas
+        (2, 10) hand shapes.
+    f1
+        The key-press F1 of ``joints`` against ``notes`` (``None`` without notes).
+    """
+
+    notes: Notes
+    sustain: tuple[Pedal, ...]
+    plan: Plan
+    dofs: NDArray[np.float64]
+    joints: NDArray[np.float64]
+    betas: NDArray[np.float64]
+    f1: float | None
+
+
+def perform_score(
+    score: Score,
+    *,
+    hand_scale: float = 1.0,
+    tempo_factor: float = 1.0,
+    seed: int = 0,
+    solver: CorpusSolver = CORPUS_SOLVER,
+    device: str = "cpu",
+) -> ScorePerformance:
+    """Perform one source exactly as :func:`write_corpus` would (its first piece, one subject of
+    ``hand_scale``), solving its windows one after the other here; for benchmarks and tests."""
+    jobs, _ = _jobs([score], [tempo_factor], [hand_scale], None, seed)
+    job = jobs[0]
+    plan = _plan(job.notes, job.hands, job.frames, job.hand_scale)
+    windows = _windows(job.frames, round(solver.window_s * FPS), round(solver.overlap_s * FPS))
+    held = piano_roll(plan.notes, FPS, job.frames)
+    parts = []
+    with _one_torch_thread():
+        for start, end in windows:
+            part = slice(start, end)
+            window = _Window(
+                plan.tips[part], plan.weights[part], plan.pressing[part], plan.centre[part],
+                job.betas, held[part],
+            )
+            parts.append(_solve_window(window, solver, device).dofs)
+        dofs = _blend(parts, windows, job.frames)
+        joints, _ = _joints_and_params(dofs, job.betas)
+    return ScorePerformance(
+        notes=plan.notes,
+        sustain=job.sustain,
+        plan=plan,
+        dofs=dofs,
+        joints=joints,
+        betas=job.betas,
+        f1=_f1(joints, plan.notes),
+    )
+
+
 # ----------------------------------------------------------------------------------------------
 # The corpus
 
@@ -973,7 +1043,7 @@ class _Performer:
         for job in self.jobs:
             plan = _plan(job.notes, job.hands, job.frames, job.hand_scale)
             windows = _windows(job.frames, self.window, self.overlap)
-            held = piano_roll(job.notes, FPS, job.frames)
+            held = piano_roll(plan.notes, FPS, job.frames)
             self.plans[job.index] = (plan, windows)
             self.solved[job.index] = {}
             for w, (start, end) in enumerate(windows):
@@ -1034,9 +1104,11 @@ class _Performer:
 
     def _write(self, job: _Job, plan: Plan, dofs, windows: int, retried: int) -> PieceReport:
         joints, params = _joints_and_params(dofs, job.betas)
-        f1 = _f1(joints, job.notes)
+        # The notes as performed (rolled chords, early releases) are the piece's MIDI.
+        notes = plan.notes
+        f1 = _f1(joints, notes)
         # Per-note labels in the order a reader gets midi.mid's notes back.
-        order = _read_back_order(job.notes, self.folder)
+        order = _read_back_order(notes, self.folder)
         extra = {
             STUDIO_KEY: {
                 "world_frame": "piano",
@@ -1051,14 +1123,14 @@ class _Performer:
             }
         }
         write_piece(
-            self.folder, job.piece_id, joints, params, job.notes, sustain=job.sustain, extra=extra
+            self.folder, job.piece_id, joints, params, notes, sustain=job.sustain, extra=extra
         )
         return PieceReport(
             piece_id=job.piece_id,
             name=_variant_name(job),
             source=job.score.source,
             seconds=job.frames / FPS,
-            notes=len(job.notes),
+            notes=len(notes),
             f1=f1,
             tempo_factor=job.tempo_factor,
             hand_scale=job.hand_scale,

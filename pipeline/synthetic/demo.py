@@ -143,6 +143,9 @@ def write_demo_session(
         hand_scale=_hand_scale(betas),
         progress=_part(progress, 0.02, 0.3),
     )
+    # The notes as played (rolled chords, early releases) are the performance's MIDI.
+    notes = motion.notes
+    warnings = (*warnings, *motion.articulation.warnings())
     calibration = _calibration_for(motion.poses.joints, options)
     offsets = _camera_offsets(calibration.names, rng)
     midi_offset_s = float(rng.uniform(0.25, 0.75))
