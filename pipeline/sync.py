@@ -77,6 +77,7 @@ __all__ = [
     "SyncResult",
     "UnsyncedError",
     "check_kept_offsets",
+    "choose_estimate",
     "detect_onsets",
     "envelope_delay",
     "estimate_pitches",

@@ -12,12 +12,15 @@ import pytest
 from pipeline.capture import load_capture
 from pipeline.errors import InputError
 from pipeline.midi import Notes
-from pipeline.piano_sound import add_room, synthesize
+from pipeline.piano_sound import add_room, reverberate, synthesize
 from pipeline.progress import Cancelled, Progress
 from pipeline.session import SyncOffsets
 from pipeline.sync import (
     AudioOnsets,
+    Method,
+    OffsetEstimate,
     SyncOptions,
+    choose_estimate,
     detect_onsets,
     envelope_delay,
     estimate_pitches,
@@ -28,6 +31,7 @@ from pipeline.sync import (
     refine_onset_times,
     sync_session,
     synced_offsets,
+    waveform_delay,
     write_sync_result,
 )
 from pipeline.video import probe_video, read_audio
@@ -336,6 +340,91 @@ def test_unrelated_tracks_get_a_low_confidence():
     assert envelope_delay(a, b, max_lag_s=2.0).confidence < 0.3
     assert envelope_delay(a, noise, max_lag_s=2.0).confidence < 0.3
     assert envelope_delay(a, np.zeros_like(a), max_lag_s=2.0).confidence == 0.0
+
+
+def alberti_bass(seconds: float, beat_s: float = 0.125) -> Notes:
+    """A quantized Alberti bass (C-G-E-G ...) under a slower melody: a rhythm as regular as can
+    be, whose onset envelope repeats every note."""
+    onsets = np.arange(0.3, seconds - 0.3, beat_s)
+    bass = np.resize([48, 55, 52, 55, 48, 57, 53, 57], len(onsets))
+    melody_t = onsets[::4]
+    melody = np.resize([72, 76, 79, 77, 76, 74, 72, 71], len(melody_t))
+    onset = np.concatenate([onsets, melody_t])
+    pitch = np.concatenate([bass, melody])
+    order = np.argsort(onset, kind="stable")
+    return Notes(onset[order], onset[order] + beat_s, pitch[order], 80)
+
+
+def test_waveform_delay_tells_the_beats_of_a_regular_rhythm_apart():
+    """The onset envelopes a beat apart agree almost as well as at the true lag (the old test
+    read 0.1); the whitened waveforms do not, in another room with another microphone too."""
+    notes = alberti_bass(6.0)
+    audio = synthesize(notes.onset_s, notes.offset_s, notes.pitch, notes.velocity, rate=RATE)
+    delay_s = 0.2137
+    a = add_room(audio, RATE, noise_db=-58, seed=1)
+    roomy = reverberate(audio, RATE, t60_s=0.8, direct_to_reverberant_db=-3, lowpass_hz=3000,
+                        seed=2)
+    b = add_room(roomy, RATE, delay_s=delay_s, noise_db=-50, seed=2)
+    envelope = envelope_delay(onset_envelope(a, RATE), onset_envelope(b, RATE), max_lag_s=2.0)
+    assert envelope.confidence < 0.3
+    found = waveform_delay(a, b, RATE, max_lag_s=2.0)
+    assert found.confidence > 0.6
+    assert found.lag_s == pytest.approx(delay_s, abs=2e-4)
+    # Blocks shorter than the track give the same lag.
+    blocks = waveform_delay(a, b, RATE, max_lag_s=2.0, block_s=1.5)
+    assert blocks.lag_s == pytest.approx(found.lag_s, abs=1e-5)
+
+
+def test_waveform_delay_of_unrelated_audio_is_unsure():
+    a = synthesize(*alberti_bass(5.0)[:4], rate=RATE)
+    other = alberti_bass(5.0, beat_s=0.15)
+    b = synthesize(other.onset_s, other.offset_s, other.pitch + 3, other.velocity, rate=RATE)
+    assert waveform_delay(a, add_room(b, RATE, seed=4), RATE, max_lag_s=2.0).confidence < 0.3
+    assert waveform_delay(a, room_noise(5.0, seed=5), RATE, max_lag_s=2.0).confidence < 0.3
+    assert waveform_delay(a, np.zeros_like(a), RATE, max_lag_s=2.0).confidence == 0.0
+
+
+def estimate(source: str, frames: float | None, trusted: bool = True) -> OffsetEstimate:
+    return OffsetEstimate(Method(source), frames, 0.8 if trusted else 0.1, trusted, "because")
+
+
+def test_the_largest_agreeing_group_of_trusted_estimates_gives_the_offset():
+    agree = [estimate("audio", 10.02), estimate("midi", 10.1), estimate("keypoints", 9.8)]
+    chosen, note = choose_estimate(agree, 0.5)
+    assert chosen is agree[0] and note == ""
+    # An unsure audio estimate is not used; the MIDI is the most precise of the rest.
+    unsure = [estimate("audio", 3.0, False), estimate("midi", 10.1), estimate("keypoints", 9.8)]
+    chosen, note = choose_estimate(unsure, 0.5)
+    assert chosen is unsure[1] and note == ""
+    # Two against one: the pair wins, and the odd one is named.
+    outvoted = [estimate("audio", 3.0), estimate("midi", 10.1), estimate("keypoints", 9.8)]
+    chosen, note = choose_estimate(outvoted, 0.5)
+    assert chosen is outvoted[1] and "audio says +3.00" in note
+    # One against one: a conflict, nothing is used.
+    chosen, note = choose_estimate([estimate("audio", 3.0), estimate("keypoints", 9.8)], 0.5)
+    assert chosen is None and "disagree" in note and "+3.00" in note and "+9.80" in note
+    # Nothing trusted: nothing used, every reason given.
+    chosen, note = choose_estimate(
+        [estimate("audio", 3.0, False), estimate("keypoints", None, False)], 0.5
+    )
+    assert chosen is None and note.count("because") == 2
+
+
+def test_keypoints_find_an_offset_on_their_own(small_synthetic_session):
+    from pipeline.sync_keypoints import keypoint_offsets
+    from pipeline.timeline import load_keypoints2d
+
+    capture = load_capture(small_synthetic_session)
+    keypoints = load_keypoints2d(capture.session.keypoints2d_path, capture.session.cameras)
+    found = keypoint_offsets(
+        keypoints, capture.calibration, capture.session.cameras, max_offset_frames=300
+    )
+    for name, frames in truth(small_synthetic_session)["camera_offsets"].items():
+        if name == capture.session.cameras[0]:
+            continue
+        assert found[name].trusted, found[name].problem()
+        assert found[name].offset_frames == pytest.approx(frames, abs=0.3)
+        assert found[name].second_px > 1.5 * found[name].error_px
 
 
 def test_envelope_has_one_sample_per_millisecond_at_any_rate():
