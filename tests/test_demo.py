@@ -7,6 +7,8 @@ import shutil
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from pipeline.calibration import load_calibration
 from pipeline.capture import load_capture
@@ -139,6 +141,85 @@ def test_a_recording_with_silence_and_the_pedal_down_before_its_first_note(tmp_p
     # The press is down from the cut at the first note to its own release, 0.8 s later.
     ((onset, offset, _),) = written.sustain
     assert (onset, offset) == (pytest.approx(first, abs=1e-3), pytest.approx(first + 0.8, abs=1e-3))
+
+
+@st.composite
+def random_pieces(draw):
+    """Random notes (some off the keyboard), chords, tempi, pedals, silence before the music,
+    and a random window of it to perform."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**31)))
+    count = draw(st.integers(1, 12))
+    beat = draw(st.sampled_from([0.06, 0.12, 0.25, 0.5]))
+    silence = draw(st.sampled_from([0.0, 0.4, 12.6]))
+    onset = silence + np.sort(rng.integers(0, 8, count)) * beat
+    pitch = rng.integers(12, 120, count)
+    notes = Notes(onset, onset + rng.uniform(0.01, 1.0, count), pitch, rng.integers(1, 128, count))
+    starts = silence + rng.uniform(-2.0, 2.0, draw(st.integers(0, 3)))
+    pedals = [(max(t, 0.0), max(t, 0.0) + rng.uniform(0.0, 3.0)) for t in starts]
+    seconds = draw(st.sampled_from([0.05, 0.4, 1.2]))
+    return notes, pedals, seconds
+
+
+def _write_random_piece(path, piece) -> tuple[Notes, float]:
+    notes, pedals, seconds = piece
+    write_midi(path, notes[np.argsort(notes.onset_s, kind="stable")], sustain=pedals)
+    return notes, seconds
+
+
+@settings(
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(random_pieces(), st.floats(0.25, 0.75))
+def test_any_piece_and_window_is_cut_and_planned_cleanly(tmp_path, piece, midi_offset_s):
+    # Everything the demo does before solving poses, on many random pieces: cut the window
+    # (notes and pedals), plan, write the performance's MIDI on its own clock.
+    from pipeline.errors import InputError
+    from pipeline.midi import clip_pedals
+    from pipeline.pianist.performer import plan_performance
+    from pipeline.synthetic.demo import FPS, DemoOptions, _performance
+
+    path = tmp_path / "random.mid"
+    notes, seconds = _write_random_piece(path, piece)
+    options = DemoOptions(piece=str(path), seconds=seconds, video=False)
+    try:
+        cut, hands, sustain, _ = _performance(options, np.random.default_rng(0))
+    except InputError as error:
+        assert str(path) in str(error) and "\n" not in str(error)
+        assert not ((notes.pitch >= 21) & (notes.pitch <= 108)).any()
+        return
+    times = np.arange(int((cut.end_s + 1.0) * FPS)) / FPS
+    plan = plan_performance(cut, times, hands=hands)
+    performed = plan.notes
+    assert len(performed) == len(cut) and np.all((plan.fingers > 0) == plan.articulation.played)
+    pedal = clip_pedals(sustain, midi_offset_s, times[-1], shift_s=-midi_offset_s)
+    write_midi(tmp_path / "performance.mid", performed.shifted(-midi_offset_s), sustain=pedal)
+    assert len(read_midi(tmp_path / "performance.mid").notes) == len(cut)
+
+
+@settings(
+    max_examples=2, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(random_pieces())
+def test_any_piece_and_window_is_performed_or_refused_in_one_line(tmp_path, capsys, piece):
+    from main import main as cli
+
+    path = tmp_path / "random.mid"
+    notes, seconds = _write_random_piece(path, piece)
+    out = tmp_path / "out"
+    code = cli(["demo", str(out), "--no-video", "--piece", str(path), "--seconds", str(seconds)])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    on_keys = (notes.pitch >= 21) & (notes.pitch <= 108)
+    if not on_keys.any():
+        assert code == 2 and len(err.strip().splitlines()) == 1 and str(path) in err
+        return
+    assert code == 0, err
+    written = read_midi(out / "performance.mid").notes
+    first = notes.onset_s[on_keys].min()
+    kept = on_keys & (notes.onset_s < first + seconds)
+    # Every note of the window is in the performance, played or reported as a miss.
+    assert len(written) == int(kept.sum())
+    assert "key-press F1 of the true motion" in err.strip().splitlines()[-1]
 
 
 @pytest.mark.parametrize("flag", [("--size", "641x360"), ("--cameras", "1"), ("--seconds", "0")])
