@@ -19,7 +19,6 @@ The changed onsets and offsets are what the pianist played, so they are the perf
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,17 +113,22 @@ def roll_chords(
     x = key_x[notes.key.astype(np.int64)]
     mx = x * np.where(hands == 1, 1.0, -1.0)
     for chord in _chords(notes.onset_s, np.where(played, hands, -1)):
-        if _fits(chord[np.argsort(mx[chord], kind="stable")], mx, fingers, hand_scale, costs):
+        # A chord rolled in an earlier round is left as it is (its groups are chords of their
+        # own now, each playable), so a roll never grows beyond MAX_ROLL_GROUPS.
+        if np.any(rolled[chord]) or _fits(
+            chord[np.argsort(mx[chord], kind="stable")], mx, fingers, hand_scale, costs
+        ):
             continue
         # Rolled from the bottom up in either hand.
-        groups = _groups(chord[np.argsort(x[chord], kind="stable")], x, hand_scale, costs)
+        groups = _groups(chord[np.argsort(x[chord], kind="stable")], mx, fingers, hand_scale, costs)
         for k, group in enumerate(groups):
             if k > 0 and (
                 k >= MAX_ROLL_GROUPS or _too_far(groups[k - 1], group, x, hand_scale, costs)
             ):
                 played[np.concatenate(groups[k:])] = False
                 break
-            onset[group] = notes.onset_s[chord].min() + k * ROLL_STEP_S
+            # Never earlier than the score has a note (a chord's notes may start a little apart).
+            onset[group] = np.maximum(notes.onset_s[group], onset[chord].min() + k * ROLL_STEP_S)
             rolled[group] = k > 0
             offset[group] = np.maximum(offset[group], onset[group] + MIN_HOLD_S)
             if k > 0:
@@ -197,32 +201,20 @@ def _fits(chord, mx, fingers, scale, costs) -> bool:
     return True
 
 
-def _groups(chord, x, scale, costs) -> list[NDArray[np.int64]]:
-    """The chord (sorted by pitch) cut from the bottom into groups that one hand can play
-    together."""
+def _groups(chord, mx, fingers, scale, costs) -> list[NDArray[np.int64]]:
+    """The chord (sorted by pitch) cut from the bottom into groups that its hand can hold as
+    fingered (and at most five notes each)."""
     groups, start = [], 0
     for k in range(1, len(chord) + 1):
-        if k == len(chord) or not _playable_together(x[chord[start : k + 1]], scale, costs):
+        if k == len(chord) or k - start == 5:
+            fits = False
+        else:
+            part = chord[start : k + 1]
+            fits = _fits(part[np.argsort(mx[part], kind="stable")], mx, fingers, scale, costs)
+        if not fits:
             groups.append(chord[start:k])
             start = k
     return groups
-
-
-def _playable_together(xs, scale, costs) -> bool:
-    """Whether some fingering holds all of ``xs`` (key x, metres) at once (the spans are the
-    same in either hand)."""
-    if len(xs) > 5:
-        return False
-    xs = np.sort(xs)
-    pitch = costs.white_pitch_m * scale
-    for state in itertools.combinations(range(1, 6), len(xs)):
-        if all(
-            xs[b] - xs[a] > 0
-            and (xs[b] - xs[a]) / pitch <= costs.max_span[(state[a], state[b])] + 1e-6
-            for a, b in itertools.combinations(range(len(xs)), 2)
-        ):
-            return True
-    return False
 
 
 def _too_far(before, group, x, scale, costs) -> bool:

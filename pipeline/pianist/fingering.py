@@ -55,7 +55,7 @@ class FingeringCosts:
     # on white keys it cannot both reach forward onto a black key and hold its own.
     ring_on_black: float = 0.8
     busy_finger: float = 60.0
-    overreach: float = 40.0
+    overreach: float = 100.0
     held_stretch: float = 25.0
     approach_s: float = 0.09
     # What the hand model presses with both fingers (IK on a held two-note chord, average hand):
