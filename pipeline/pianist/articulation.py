@@ -10,6 +10,8 @@ fingering and the key strokes the pianist:
 - **releases** a held note early when the same hand must press a key out of the held finger's
   reach (the pedal, not the finger, holds such a note in a real performance): it ends
   ``RELEASE_LEAD_S`` before that key is struck, or halfway to it for a short note;
+- **leaps ahead**: a hand's notes end early enough (by at most half their length) for it to
+  reach its next chord when that lies beyond half its reach;
 - leaves unplayed a note that no hand can reach in time even rolled (for example the upper note
   of two that one hand must strike four octaves apart): it stays in the performance's notes, is
   counted as a miss, and is reported in one line.
@@ -19,6 +21,7 @@ The changed onsets and offsets are what the pianist played, so they are the perf
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +36,8 @@ ROLL_STEP_S = 0.035
 MAX_ROLL_GROUPS = 3
 ROLL_REACH = 1.6
 RELEASE_LEAD_S = 0.05
+LEAP_BASE_S = 0.04
+LEAP_SPEED_M_S = 2.0
 MIN_HOLD_S = 0.02
 
 
@@ -174,8 +179,51 @@ def release_held(
     return Articulation(performed, play, articulation.rolled, released)
 
 
-def _chords(onset_s, hands) -> list[NDArray[np.int64]]:
-    """Indices of each hand's chord events (notes starting within ``CHORD_WINDOW_S``)."""
+def leap_ahead(
+    articulation: Articulation,
+    hands: NDArray[np.int8],
+    key_x: NDArray[np.float64],
+    *,
+    hand_scale: float = 1.0,
+    costs: FingeringCosts | None = None,
+) -> Articulation:
+    """End a hand's notes early enough for it to leap to its next chord in time.
+
+    A move of ``d`` metres beyond half the hand's reach takes ``LEAP_BASE_S + d / LEAP_SPEED_M_S``
+    (the wrist leaves ahead of time, as a pianist's does); the notes before it are shortened to
+    make that gap, by at most half their length.
+    """
+    costs = costs or FingeringCosts()
+    notes = articulation.notes
+    onset, offset = notes.onset_s, notes.offset_s.copy()
+    x = key_x[notes.key.astype(np.int64)]
+    released = articulation.released.copy()
+    reach = max(costs.max_span.values()) * costs.white_pitch_m * hand_scale
+    for chord, following in _successive_events(onset, np.where(articulation.played, hands, -1)):
+        move = abs(float(np.mean(x[following]) - np.mean(x[chord]))) - reach / 2
+        if move <= 0:
+            continue
+        leave = onset[following].min() - (LEAP_BASE_S + move / LEAP_SPEED_M_S)
+        length = offset[chord] - onset[chord]
+        end = np.maximum(leave, onset[chord] + length / 2)
+        early = end < offset[chord]
+        offset[chord] = np.where(early, end, offset[chord])
+        released[chord] |= early
+    performed = Notes._trusted(onset, np.maximum(offset, onset), *notes._arrays()[2:])
+    return Articulation(performed, articulation.played, articulation.rolled, released)
+
+
+def _successive_events(onset_s, hands):
+    """``(chord, next chord)`` index pairs of each hand's consecutive chord events."""
+    for hand in (0, 1):
+        events = [c for c in _chords(onset_s, hands, singles=True) if hands[c[0]] == hand]
+        events.sort(key=lambda c: float(onset_s[c].min()))
+        yield from itertools.pairwise(events)
+
+
+def _chords(onset_s, hands, *, singles: bool = False) -> list[NDArray[np.int64]]:
+    """Indices of each hand's chord events (notes starting within ``CHORD_WINDOW_S``), single
+    notes too with ``singles``."""
     chords = []
     for hand in (0, 1):
         mine = np.flatnonzero(hands == hand)
@@ -183,7 +231,7 @@ def _chords(onset_s, hands) -> list[NDArray[np.int64]]:
         start = 0
         for k in range(1, len(mine) + 1):
             if k == len(mine) or onset_s[mine[k]] - onset_s[mine[start]] > CHORD_WINDOW_S:
-                if k - start > 1:
+                if k - start > 1 or singles:
                     chords.append(mine[start:k])
                 start = k
     return chords

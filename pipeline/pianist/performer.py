@@ -14,6 +14,7 @@ from pipeline.pianist.articulation import (
     Articulation,
     as_played,
     clear_of_frames,
+    leap_ahead,
     release_held,
     roll_chords,
 )
@@ -198,6 +199,7 @@ def _articulate(notes: Notes, hands, hand_scale: float, geometry: PianoGeometry)
                 articulation.notes, hands, articulation.played, hand_scale, geometry
             )
         articulation = release_held(articulation, hands, fingers, key_x, hand_scale=hand_scale)
+        articulation = leap_ahead(articulation, hands, key_x, hand_scale=hand_scale)
         if _same_timing(articulation, before):
             break
     return articulation
