@@ -9,11 +9,16 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from pipeline.errors import InputError
 
 EXIT_OK = 0
+#: A bug: one line on stderr, the traceback in a log file.
+EXIT_BUG = 1
 EXIT_BAD_INPUT = 2
+#: The reader of stdout went away (128 + SIGPIPE, as a shell reports a piped command).
+EXIT_BROKEN_PIPE = 141
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -213,15 +218,19 @@ def _import_keypoints(args: argparse.Namespace) -> int:
 
 
 def _write_keypoints(capture, arrays, verb: str) -> int:
-    """Merge ``arrays`` into the session's keypoints2d.npz (other cameras kept) and name it."""
+    """Merge ``arrays`` into the session's keypoints2d.npz (other cameras kept) and name it,
+    holding the session's write lock (the session read again under it)."""
     from pipeline.detect import merge_keypoints2d
-    from pipeline.session import save_session
+    from pipeline.session import load_session, save_session
+    from pipeline.session_lock import session_lock
 
-    session = capture.session
-    target = merge_keypoints2d(session, arrays)
-    if session.keypoints2d is None:
-        session.keypoints2d = target.name
-        save_session(session)
+    holder = "main.py detect" if verb == "detected" else "main.py import-keypoints"
+    with session_lock(capture.session.root, holder):
+        session = load_session(capture.session.root)
+        target = merge_keypoints2d(session, arrays)
+        if session.keypoints2d is None:
+            session.keypoints2d = target.name
+            save_session(session)
     frames = sum(len(arrays[camera][0]) for camera in arrays)
     print(f"main.py: {verb} keypoints of {len(arrays)} cameras ({frames} frames) into {target}",
           file=sys.stderr)
@@ -320,6 +329,11 @@ def _process(args: argparse.Namespace) -> int:
                 raise
             _print_error("process", error)
             failed.append(path)
+        except Exception as error:  # a bug in one session's processing: the batch goes on
+            if not batch:
+                raise
+            _report_bug("process", error)
+            failed.append(path)
     if batch:
         done = len(args.session) - len(failed)
         tail = f"; not processed: {', '.join(failed)}" if failed else ""
@@ -334,17 +348,68 @@ def _print_error(command: str, error: InputError) -> None:
         print(f"main.py {command}: {line}", file=sys.stderr)
 
 
+def _report_bug(command: str, error: BaseException) -> Path:
+    """One line for an error that is not the input's fault; the traceback goes to a log file."""
+    log = _crash_log(error)
+    text = " ".join(f"{type(error).__name__}: {error}".split())
+    if len(text) > 200:
+        text = text[:197] + "..."
+    print(f"main.py {command}: unexpected error ({text}); this is a bug: the details are in "
+          f"{log}", file=sys.stderr)
+    return log
+
+
+def _crash_log(error: BaseException) -> Path:
+    """Write the traceback, the command line and the versions to a new log file."""
+    import os
+    import platform
+    import tempfile
+    import time
+    import traceback
+
+    state = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local",
+                                                             "state")
+    text = "".join(traceback.format_exception(error))
+    text = (f"main.py {' '.join(sys.argv[1:])}\nPython {platform.python_version()} on "
+            f"{platform.platform()}\n\n{text}")
+    name = f"error-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log"
+    for folder in (Path(state) / "furelise-studio" / "logs", Path(tempfile.gettempdir())):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / name).write_text(text, encoding="utf-8")
+            return folder / name
+        except OSError:
+            continue
+    return Path(name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     handler = getattr(args, "handler", _open_empty)
+    command = args.command or "open"
     try:
         return handler(args)
     except InputError as error:
-        _print_error(args.command or "open", error)
+        _print_error(command, error)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("main.py: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return _quiet_broken_pipe()
+    except Exception as error:  # a bug: one line and a log, never a traceback at the user
+        _report_bug(command, error)
+        return EXIT_BUG
+
+
+def _quiet_broken_pipe() -> int:
+    """The reader of stdout went away (``| head``): stop without a word."""
+    import contextlib
+    import os
+
+    with contextlib.suppress(OSError):
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ def run_application(session_path: str | None, *, screenshot: str | None = None) 
     application = QApplication.instance() or QApplication(sys.argv[:1])
     application.setApplicationName(APP_NAME)
     application.setOrganizationName("FurElise")
-    window = MainWindow(capture)
+    window = MainWindow(capture, offer_recovery=screenshot is None)
     window.show()
     if screenshot is not None:
         when_loaded(window, lambda: (save_screenshot(window, Path(screenshot)), window.close()))

@@ -35,6 +35,7 @@ from pipeline.atomic import atomic_write_text
 from pipeline.capture import Capture, load_capture
 from pipeline.errors import InputError
 from pipeline.session import FILENAME, SyncOffsets, save_session, session_from_dict
+from pipeline.session_lock import SessionLock, SessionLocked
 
 AUTOSAVE_NAME = f".{FILENAME}.autosave"
 OVERRIDES_KEY = "overrides"
@@ -89,6 +90,33 @@ class SessionDocument(QObject):
         self._annotations = _annotations_from_session(self._capture.session.extra)
         self.undo_stack = QUndoStack(self)
         self.undo_stack.cleanChanged.connect(self._clean_changed)
+        self._lock = SessionLock(self._capture.session.root, "the app")
+        self.read_only_reason = ""
+
+    def take_lock(self) -> str:
+        """Hold the session's write lock while the document is open (one writer per session:
+        the command line and a second window are refused while it is held).
+
+        Returns
+        -------
+        str
+            '' when held; otherwise who holds it, and the document is read-only: it can be
+            viewed and edited but not saved, and no job may write to it.
+        """
+        try:
+            self._lock.acquire()
+        except SessionLocked as locked:
+            self.read_only_reason = f"it is being written by {locked.holder}"
+        except InputError as error:  # a read-only folder
+            self.read_only_reason = error.problem
+        return self.read_only_reason
+
+    def release_lock(self) -> None:
+        self._lock.release()
+
+    @property
+    def read_only(self) -> bool:
+        return bool(self.read_only_reason)
 
     def _clean_changed(self, clean: bool) -> None:
         self.dirtyChanged.emit(not clean)
@@ -258,7 +286,15 @@ class SessionDocument(QObject):
     # Saving
 
     def save(self) -> Path:
-        """Write ``session.json`` atomically; the document is then clean and the autosave gone."""
+        """Write ``session.json`` atomically; the document is then clean and the autosave gone.
+
+        Raises
+        ------
+        InputError
+            The document is read-only (another writer holds the session).
+        """
+        if self.read_only:
+            raise InputError(self.root, f"is open read-only: {self.read_only_reason}")
         path = save_session(self.session)
         self.undo_stack.setClean()
         self.discard_autosave()
@@ -286,8 +322,8 @@ class SessionDocument(QObject):
         return path
 
     def autosave(self) -> Path | None:
-        """Write the unsaved state beside ``session.json`` (nothing when clean)."""
-        if not self.dirty:
+        """Write the unsaved state beside ``session.json`` (nothing when clean or read-only)."""
+        if not self.dirty or self.read_only:
             return None
         path = autosave_path(self.root)
         text = json.dumps(self.session.to_json_dict(), indent=2, allow_nan=False) + "\n"
@@ -295,7 +331,8 @@ class SessionDocument(QObject):
         return path
 
     def discard_autosave(self) -> None:
-        autosave_path(self.root).unlink(missing_ok=True)
+        if not self.read_only:  # the autosave is the holder's business then
+            autosave_path(self.root).unlink(missing_ok=True)
 
     def recover(self) -> bool:
         """Take up the autosaved edits as one undoable command; ``False`` when there are none.

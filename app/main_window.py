@@ -9,6 +9,7 @@ the window turns it into document edits (undoable) or jobs (off the GUI thread).
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
@@ -76,9 +77,13 @@ class MainWindow(QMainWindow):
         parent: QWidget | None = None,
         *,
         settings: QSettings | None = None,
+        offer_recovery: bool = True,
     ) -> None:
         super().__init__(parent)
         self.settings = settings or QSettings()
+        # False when nobody is there to answer (--screenshot): an autosave is then left alone.
+        self.offer_recovery = offer_recovery
+        self._keep_autosave = False
         self.document: SessionDocument | None = None
         self.data: SessionData | None = None
         self.frame_source: FrameSource | None = None
@@ -233,6 +238,11 @@ class MainWindow(QMainWindow):
             *self.stage_actions.values(), self.evaluate_action, self.run_all_action,
             self.annotate_action, self.play_action, *self.step_actions,
         ]  # fmt: skip
+        # What writes into the session folder: disabled on a read-only document.
+        self._writing_actions = [
+            self.save_action, self.sync_action, self.detect_action, self.import_keypoints_action,
+            *self.stage_actions.values(), self.evaluate_action, self.run_all_action,
+        ]  # fmt: skip
 
     def _build_menus(self) -> None:
         bar = self.menuBar()
@@ -325,12 +335,25 @@ class MainWindow(QMainWindow):
             self._fingering_offset_s = None
             if capture is not None:
                 self.document = SessionDocument(capture, self)
+                self.document.take_lock()
                 self.data = SessionData(self.document, self)
                 self._connect_document()
             self._fill_views()
         if capture is not None:
             self._add_recent(str(capture.session.root))
-            self._offer_recovery()
+            if self.document.read_only:
+                self._say_read_only()
+            else:
+                self._offer_recovery()
+
+    def _say_read_only(self) -> None:
+        """A session another writer holds opens read-only: nothing is saved or run on it."""
+        reason = self.document.read_only_reason
+        self.log(f"Opened read-only: {reason}. Close it and open it again once that is done.")
+        self.statusBar().showMessage(f"Read-only: {reason}")
+        for action in self._writing_actions:
+            action.setEnabled(False)
+        self._update_title()
 
     def _connect_document(self) -> None:
         document, data = self.document, self.data
@@ -358,7 +381,10 @@ class MainWindow(QMainWindow):
             self.frame_source.close()
             self.frame_source = None
         if self.document is not None:
-            self.document.discard_autosave()
+            if not self._keep_autosave:
+                self.document.discard_autosave()
+            self._keep_autosave = False
+            self.document.release_lock()
             self.document.deleteLater()
             self.data.deleteLater()
         self.document = self.data = None
@@ -453,6 +479,14 @@ class MainWindow(QMainWindow):
     def _offer_recovery(self) -> None:
         document = self.document
         if not recovery_available(document.root):
+            return
+        if not self.offer_recovery:
+            self._keep_autosave = True  # not ours to discard: nobody was asked
+            print(
+                f"{document.root}: unsaved edits from an earlier run are waiting; not offered "
+                f"(open the session in the application to recover them)",
+                file=sys.stderr,
+            )
             return
         answer = QMessageBox.question(
             self,
@@ -738,6 +772,8 @@ class MainWindow(QMainWindow):
             self.setWindowTitle(APP_NAME)
             return
         mark = "*" if document.dirty else ""
+        if document.read_only:
+            mark += " [read-only]"
         self.setWindowTitle(f"{document.session.name}{mark} — {APP_NAME}")
 
     def _update_stage_label(self) -> None:
@@ -805,7 +841,11 @@ class MainWindow(QMainWindow):
     # Jobs
 
     def _start(self, name: str, function, *args, on_success=None) -> None:
-        """Run ``function(snapshot, *args, progress)`` in the worker process."""
+        """Run ``function(snapshot, *args, progress)`` in the worker process (every job writes
+        into the session folder: none on a read-only document)."""
+        if self.document is not None and self.document.read_only:
+            self.statusBar().showMessage(f"Read-only: {self.document.read_only_reason}", 5000)
+            return
         if self.jobs.busy:
             self.statusBar().showMessage(f"{self.jobs.current.name} is still running", 5000)
             return

@@ -111,6 +111,7 @@ def stages(
             keep_sync=keep_sync,
             progress=progress,
             capture=capture,
+            lock=False,  # the open document holds the session's lock
         )
     except UnsyncedError as refused:
         return _refused(refused)
@@ -161,6 +162,7 @@ def run_all(capture: Capture, keep_sync: bool, progress: Progress) -> ActionResu
             keep_sync=keep_sync,
             progress=_part(progress, 0.2, 0.95),
             capture=capture,
+            lock=False,  # the open document holds the session's lock
         )
     except UnsyncedError as refused:
         result = _refused(refused)

@@ -86,6 +86,7 @@ def process_session(
     progress: Progress | None = None,
     report: Callable[[StageOutcome], None] | None = None,
     capture: Capture | None = None,
+    lock: bool = True,
 ) -> list[StageOutcome]:
     """Run ``stages`` (in pipeline order) on the session at ``path``.
 
@@ -98,7 +99,20 @@ def process_session(
     a camera's offset could not be trusted: the sync stage could not measure it, or, in a
     session without audio, the keypoints contradict it. ``keep_sync`` goes on with the
     session's offsets as they are.
+
+    The session's write lock (:func:`~pipeline.session_lock.session_lock`) is held throughout,
+    and the session is read under it, so a second writer waits for nothing stale; ``lock=False``
+    when the caller holds it already (the app's open document).
     """
+    from pipeline.session_lock import session_lock
+
+    if not lock:
+        return _process_locked(path, stages, force, keep_sync, progress, report, capture)
+    with session_lock(path, "main.py process"):
+        return _process_locked(path, stages, force, keep_sync, progress, report, capture)
+
+
+def _process_locked(path, stages, force, keep_sync, progress, report, capture):
     progress = progress or no_progress()
     capture = load_capture(path) if capture is None else capture
     check_videos(capture)

@@ -61,6 +61,20 @@ def test_open_with_screenshot_writes_a_png(tmp_path):
     assert png.stat().st_size > 5000
 
 
+def test_screenshot_never_waits_for_a_recovery_answer(tmp_path):
+    """An autosave newer than session.json would be offered in a modal question: not here."""
+    from app.document import autosave_path
+
+    folder = write_minimal_session(tmp_path / "s", notes="hello")
+    autosave_path(folder).write_text((folder / "session.json").read_text(), encoding="utf-8")
+    png = tmp_path / "shot.png"
+    result = run_main("open", str(folder), "--screenshot", str(png))
+    assert result.returncode == 0, result.stderr
+    assert png.is_file()
+    assert "unsaved edits from an earlier run are waiting; not offered" in result.stderr
+    assert autosave_path(folder).is_file()  # left for the application to recover
+
+
 def test_screenshot_into_a_missing_folder_is_refused(tmp_path):
     folder = write_minimal_session(tmp_path / "s")
     assert_one_line_error(
@@ -119,3 +133,37 @@ def test_corpus_writes_the_dataset_layout_from_a_midi_file(tmp_path):
     (piece,) = list(read_dataset(out))
     assert sorted(piece.notes.pitch.tolist()) == [60, 64, 67]
     assert piece.joints.shape[1:] == (2, 21, 3)
+
+
+def test_a_bug_is_one_line_and_a_log_file_never_a_traceback(monkeypatch, tmp_path, capsys):
+    import main as cli
+
+    def broken(_args):
+        raise ZeroDivisionError("a deliberate bug\nover two lines")
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    monkeypatch.setattr(cli, "_evaluate", broken)
+    assert cli.main(["evaluate", str(tmp_path)]) == cli.EXIT_BUG
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and "Traceback" not in lines[0]
+    assert "unexpected error (ZeroDivisionError: a deliberate bug over two lines)" in lines[0]
+    (log,) = (tmp_path / "furelise-studio" / "logs").glob("error-*.log")
+    assert str(log) in lines[0]
+    assert "Traceback" in log.read_text() and "ZeroDivisionError" in log.read_text()
+
+
+def test_a_reader_that_goes_away_ends_the_output_quietly(processed_synthetic_session):
+    import subprocess
+    import sys
+
+    folder = processed_synthetic_session
+    # A reader that closes at once: the writer meets a broken pipe on its first write.
+    reader = subprocess.Popen([sys.executable, "-c", "pass"], stdin=subprocess.PIPE)
+    reader.wait()
+    result = subprocess.run(
+        [sys.executable, "main.py", "evaluate", str(folder), "--json"],
+        cwd=ROOT, stdout=reader.stdin, stderr=subprocess.PIPE, text=True, timeout=120,
+    )
+    reader.stdin.close()
+    assert "Traceback" not in result.stderr and "BrokenPipe" not in result.stderr
+    assert result.returncode == 141, result.stderr  # as a shell reports a piped command

@@ -16,8 +16,10 @@ from PySide6.QtWidgets import QMessageBox
 from app.document import autosave_path
 from app.main_window import MainWindow
 from pipeline.capture import load_capture
+from pipeline.errors import InputError
 from pipeline.results import result_path
 from tests.sessions import write_minimal_session
+from tests.test_cli import run_main
 from widgets.session_summary import SessionSummary
 
 JOB_TIMEOUT_MS = 120_000
@@ -268,6 +270,7 @@ def test_recovery_after_a_crash(qtbot, settings, no_dialogs, monkeypatch, proces
     crashed.sync_panel.cameraOffsetEdited.emit("cam1", 2.25)
     crashed.autosave()
     assert autosave_path(processed_copy).exists()
+    crashed.document.release_lock()  # as the OS does for a process that dies
     crashed.document = None  # it dies here: no save, no clean-up
     monkeypatch.setattr(
         QMessageBox, "question", lambda *args, **kw: QMessageBox.StandardButton.Yes
@@ -628,3 +631,37 @@ def test_an_empty_window_says_how_to_start(qtbot, settings):
     assert window.is_loaded()
     assert Qt.AlignmentFlag.AlignCenter & window.empty_label.alignment()
     window.close()
+
+
+# ----------------------------------------------------------------------------------------------
+# One writer per session
+
+
+def test_a_session_another_writer_holds_opens_read_only(window_on, qtbot, processed_copy):
+    from tests.pipeline.test_session_lock import hold_in_another_process
+
+    child = hold_in_another_process(processed_copy)
+    try:
+        window = window_on(processed_copy)
+        assert window.document.read_only
+        assert "[read-only]" in window.windowTitle()
+        assert "a test writer" in window.statusBar().currentMessage()
+        for action in (window.save_action, window.run_all_action, window.sync_action,
+                       *window.stage_actions.values()):
+            assert not action.isEnabled()
+        assert window.play_action.isEnabled()  # viewing goes on
+        with pytest.raises(InputError, match="read-only"):
+            window.document.save()
+    finally:
+        child.kill()
+        child.wait()
+
+
+def test_the_command_line_is_refused_while_the_app_holds_a_session(window_on, processed_copy):
+    window = window_on(processed_copy)
+    assert not window.document.read_only
+    result = run_main("process", str(processed_copy), "--force")
+    assert result.returncode == 2
+    assert "is being written by the app" in result.stderr
+    window.close()  # closing the session frees it
+    assert run_main("process", str(processed_copy), "--stages", "filter").returncode == 0
