@@ -187,7 +187,7 @@ def plan_performance(
 def _articulate(notes: Notes, hands, hand_scale: float, geometry: PianoGeometry) -> Articulation:
     """Roll the chords a hand cannot span and release the held notes it cannot keep, each judged
     on the fingering of the notes as they are by then, until nothing changes (three rounds at
-    most: a change of timing can change the fingering)."""
+    most: a change of timing can change the fingering); then leave time for the leaps."""
     articulation = as_played(notes)
     key_x = geometry.key_center_x
     for _ in range(3):
@@ -199,10 +199,10 @@ def _articulate(notes: Notes, hands, hand_scale: float, geometry: PianoGeometry)
                 articulation.notes, hands, articulation.played, hand_scale, geometry
             )
         articulation = release_held(articulation, hands, fingers, key_x, hand_scale=hand_scale)
-        articulation = leap_ahead(articulation, hands, key_x, hand_scale=hand_scale)
         if _same_timing(articulation, before):
             break
-    return articulation
+    # Once, on the final lengths: it shortens notes by half at most.
+    return leap_ahead(articulation, hands, key_x, hand_scale=hand_scale)
 
 
 def _same_timing(a: Articulation, b: Articulation) -> bool:

@@ -78,6 +78,18 @@ def test_a_held_note_out_of_reach_of_the_next_is_released_before_it():
     assert p.notes.offset_s[0] == pytest.approx(notes.offset_s[0])
 
 
+def test_the_wrist_leaves_a_chord_early_to_leap_two_octaves():
+    # A left-hand chord held to the next beat, then the bass two octaves below at once.
+    notes, p = plan([1.0, 1.0, 1.0, 1.3], [0.29] * 4, [60, 64, 67, 36], hands=[0, 0, 0, 0])
+    performed = p.notes
+    gap = 1.3 - performed.offset_s[:3]
+    assert np.all(gap > 0.15) and np.all(performed.offset_s[:3] >= 1.0 + 0.29 / 2 - 1e-6)
+    assert performed.onset_s[3] == pytest.approx(1.3)
+    # A step within the hand's reach keeps the score's lengths.
+    notes, p = plan([1.0, 1.0, 1.3], [0.29] * 3, [60, 64, 62], hands=[0, 0, 0])
+    assert np.allclose(p.notes.offset_s, notes.offset_s)
+
+
 def test_held_notes_count_in_the_hand_split():
     # A broken chord with its two lowest notes held through the bar (Bach's C major prelude):
     # no hand may hold C4 and E4 and reach up to E5.
