@@ -22,6 +22,7 @@ from pipeline.capture import Capture, load_capture
 from pipeline.errors import InputError
 from pipeline.metrics import key_press_scores_during_notes, motion_pressed_keys, mpjpe_mm
 from pipeline.midi import Notes, piano_roll
+from pipeline.npz_io import read_npz
 from pipeline.results import result_path
 
 STAGE_JOINTS = {
@@ -70,43 +71,77 @@ def _ground_truth(root: Path) -> dict[str, Any] | None:
     folder = root / "ground_truth"
     if not folder.is_dir():
         return None
-    joints_path, sync_path = folder / "joints3d.npz", folder / "sync.json"
-    try:
-        with np.load(joints_path) as data:
-            joints = np.asarray(data["xyz"], dtype=np.float64)
-        sync = json.loads(sync_path.read_text(encoding="utf-8"))
-    except (OSError, KeyError, ValueError) as error:
-        raise InputError(folder, f"ground truth cannot be read ({error})") from None
+    joints_path = folder / "joints3d.npz"
+    joints = _joint_array(joints_path, read_npz(joints_path, ["xyz"])["xyz"], "xyz")
+    sync = _true_sync(folder / "sync.json")
     outliers = None
     if (folder / "outliers.npz").is_file():
-        with np.load(folder / "outliers.npz") as data:
-            outliers = {name: np.asarray(data[name], dtype=bool) for name in data.files}
+        outliers = {
+            name: np.asarray(array, dtype=bool)
+            for name, array in read_npz(folder / "outliers.npz").items()
+        }
     return {"joints": joints, "sync": sync, "outliers": outliers}
 
 
+def _true_sync(path: Path) -> dict[str, Any]:
+    """``ground_truth/sync.json``: ``{"camera_offsets": {camera: frames}, "midi_offset_s": s}``."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "no such file (the ground truth's offsets)") from None
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as error:
+        raise InputError(path, f"cannot be read as JSON ({type(error).__name__})") from None
+    offsets = data.get("camera_offsets") if isinstance(data, dict) else None
+    midi = data.get("midi_offset_s") if isinstance(data, dict) else None
+    if not isinstance(offsets, dict) or not all(_is_number(v) for v in offsets.values()):
+        raise InputError(path, "needs 'camera_offsets': {camera: frames}")
+    if not _is_number(midi):
+        raise InputError(path, "needs 'midi_offset_s' (seconds)")
+    return {"camera_offsets": {str(k): float(v) for k, v in offsets.items()},
+            "midi_offset_s": float(midi)}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _joint_array(path: Path, array: NDArray, key: str) -> NDArray[np.float64]:
+    """``(F, 2, 21, 3)`` float joints, or an input error naming the file."""
+    if array.ndim != 4 or array.shape[1:] != (2, 21, 3) or array.dtype.kind not in "fiu":
+        raise InputError(path, f"{key!r} must be a (frames, 2, 21, 3) array of numbers, "
+                               f"got {array.dtype} {array.shape}")
+    return np.asarray(array, dtype=np.float64)
+
+
 def _frame_count(capture: Capture, truth) -> int:
-    """Frames of the common timeline (the contract: the reference camera's frame count)."""
+    """Frames of the common timeline (the contract: the reference camera's frame count; without
+    keypoints, the ground truth's, or the frames of the latest result, as for an imported
+    dataset piece)."""
     session = capture.session
     keypoints = session.keypoints2d_path
     if keypoints is not None and keypoints.is_file():
-        with np.load(keypoints) as data:
-            key = f"{session.cameras[0]}/score"
-            if key in data.files:
-                return int(data[key].shape[0])
+        key = f"{session.cameras[0]}/score"
+        arrays = read_npz(keypoints)
+        if key in arrays:
+            frames = int(arrays[key].shape[0]) if arrays[key].ndim else 0
+            if frames == 0:
+                raise InputError(keypoints, f"{key!r} holds no frames: nothing to evaluate")
+            return frames
     if truth is not None:
         return int(truth["joints"].shape[0])
-    raise InputError(session.json_path, "cannot tell the number of frames: no keypoints2d")
+    for stage, key in reversed(list(STAGE_JOINTS.values())):
+        joints = _joints(session.root, stage, key)
+        if joints is not None:
+            return len(joints)
+    raise InputError(session.json_path, "cannot tell the number of frames: no keypoints2d and "
+                                        "no results")
 
 
 def _joints(root: Path, stage: str, key: str) -> NDArray[np.float64] | None:
     path = result_path(root, stage)
     if not path.is_file():
         return None
-    try:
-        with np.load(path) as data:
-            return np.asarray(data[key], dtype=np.float64)
-    except (OSError, KeyError, ValueError) as error:
-        raise InputError(path, f"cannot be read ({error})") from None
+    return _joint_array(path, read_npz(path, [key])[key], key)
 
 
 def _held_keys(capture: Capture, midi_offset_s: float, frames: int) -> NDArray[np.bool_]:
@@ -157,10 +192,23 @@ def _outlier_figures(capture: Capture, planted: dict[str, NDArray], frames: int)
     path = result_path(capture.session.root, "triangulate")
     if not path.is_file():
         return {"planted": None, "rejected": None, "recall": None, "inliers_kept": None}
-    with np.load(path) as data:
-        inliers = np.asarray(data["inliers"], dtype=bool)
-    with np.load(capture.session.keypoints2d_path) as data:
-        scores = {c: np.asarray(data[f"{c}/score"]) for c in capture.session.cameras}
+    inliers = np.asarray(read_npz(path, ["inliers"])["inliers"], dtype=bool)
+    cameras = capture.session.cameras
+    keypoints = capture.session.keypoints2d_path
+    scores = read_npz(keypoints, [f"{c}/score" for c in cameras])
+    scores = {c: np.asarray(scores[f"{c}/score"]) for c in cameras}
+    missing = [c for c in cameras if c not in planted]
+    if missing:
+        outliers = capture.session.root / "ground_truth" / "outliers.npz"
+        raise InputError(outliers, f"has no array for camera {missing[0]!r}")
+    wrong = [c for c in cameras if planted[c].shape != scores[c].shape]
+    if wrong:
+        outliers = capture.session.root / "ground_truth" / "outliers.npz"
+        raise InputError(outliers, f"{wrong[0]!r} must have the shape of its keypoints' scores "
+                                   f"{scores[wrong[0]].shape}, got {planted[wrong[0]].shape}")
+    if inliers.ndim != 4 or inliers.shape[0] != len(cameras) or inliers.shape[1] < frames:
+        raise InputError(path, f"'inliers' must be ({len(cameras)}, {frames}, 2, 21), got "
+                               f"{inliers.shape}")
     planted_total = rejected = good_total = good_kept = 0
     for index, camera in enumerate(capture.session.cameras):
         video_frame = np.round(np.arange(frames) + capture.session.sync.camera_offsets[camera])

@@ -43,6 +43,7 @@ from scipy.signal import butter, sosfiltfilt
 
 from pipeline.atomic import atomic_path
 from pipeline.errors import InputError
+from pipeline.npz_io import read_npz
 from pipeline.progress import Progress, no_progress
 from pipeline.results import result_path
 from pipeline.session import load_session
@@ -370,15 +371,7 @@ def read_joints_npz(path: str | os.PathLike[str], key: str = "xyz") -> NDArray[n
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "does not exist (run the stage that writes it first)")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            if key not in data.files:
-                raise InputError(path, f"has no array {key!r}")
-            array = np.asarray(data[key])
-    except InputError:
-        raise
-    except (OSError, ValueError, EOFError) as error:
-        raise InputError(path, f"cannot be read as .npz ({error})") from None
+    array = read_npz(path, [key])[key]
     if (
         array.ndim != 4
         or array.shape[1:] != (2, 21, 3)

@@ -60,6 +60,7 @@ from pipeline.hand_dofs import (
 )
 from pipeline.hand_model import MANO_PARENTS, MANO_TO_MEDIAPIPE, NUM_BETAS, HandModel
 from pipeline.hand_template import builtin_hand_params
+from pipeline.npz_io import read_npz
 from pipeline.progress import Progress, no_progress
 from pipeline.results import result_path
 from pipeline.rotations import axis_angle_to_matrix
@@ -856,10 +857,10 @@ def _run_fit(
 
 def _read_bridged(path: Path, shape: tuple[int, ...]) -> NDArray[np.bool_] | None:
     """The ``bridged`` mask of ``filtered.npz``, or ``None`` when the file has none."""
-    with np.load(path, allow_pickle=False) as data:
-        if "bridged" not in data.files:
-            return None
-        bridged = np.asarray(data["bridged"], dtype=bool)
+    arrays = read_npz(path)
+    if "bridged" not in arrays:
+        return None
+    bridged = np.asarray(arrays["bridged"], dtype=bool)
     if bridged.shape != shape:
         raise InputError(path, f"'bridged' must have shape {shape}, got {bridged.shape}")
     return bridged

@@ -48,6 +48,7 @@ from pipeline.hand_dofs import dofs_to_pose
 from pipeline.hand_model import FINGERTIPS, HandModel
 from pipeline.hand_template import SIDES
 from pipeline.midi import Notes, piano_roll
+from pipeline.npz_io import read_npz
 from pipeline.piano import (
     GRAND,
     KEY_COUNT,
@@ -148,13 +149,7 @@ def check_fit_arrays(
 
 
 def _load_npz(path: str | os.PathLike[str], stage: str) -> dict[str, NDArray]:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {key: data[key] for key in data.files}
-    except FileNotFoundError:
-        raise InputError(path, f"no such file (run the {stage} stage first)") from None
-    except (OSError, ValueError, EOFError) as error:
-        raise InputError(path, f"not a readable .npz archive ({error})") from None
+    return read_npz(path, missing_hint=f"run the {stage} stage first")
 
 
 def read_fit(path: str | os.PathLike[str]) -> dict[str, NDArray]:

@@ -360,7 +360,14 @@ def _load_keypoints(capture: Capture):
     session = capture.session
     if session.keypoints2d_path is None:
         raise InputError(session.json_path, "'keypoints2d' is not set: run detection first")
-    return load_keypoints2d(session.keypoints2d_path, session.cameras)
+    keypoints = load_keypoints2d(session.keypoints2d_path, session.cameras)
+    reference = session.cameras[0]
+    if keypoints[reference].frame_count == 0:
+        raise InputError(
+            session.keypoints2d_path,
+            f"the reference camera {reference} has no frames: the session has no timeline",
+        )
+    return keypoints
 
 
 def _estimates_text(camera) -> str:

@@ -73,12 +73,14 @@ def write_record(
     parameters: dict[str, Any],
     summary: dict[str, Any] | None = None,
 ) -> None:
-    """Record what ``stage`` ran on (``inputs``: name -> fingerprint) and with what."""
+    """Record what ``stage`` ran on (``inputs``: name -> fingerprint) and with what, and the
+    fingerprint of the result it wrote (call it after the result is in place)."""
     record = {
         "stage": stage,
         "inputs": inputs,
         "parameters": _as_json(parameters),
         "summary": summary or {},
+        "output": file_fingerprint(result_path(session_root, stage)),
     }
     path = record_path(session_root, stage)
     os.makedirs(path.parent, exist_ok=True)
@@ -86,19 +88,29 @@ def write_record(
 
 
 def read_record(session_root: Path, stage: str) -> dict[str, Any] | None:
+    """The stage's record, or ``None`` when it is missing or damaged (the stage then reruns)."""
     path = record_path(session_root, stage)
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
         return None
+    return record if isinstance(record, dict) else None
 
 
 def is_stale(
     session_root: Path, stage: str, inputs: dict[str, str], parameters: dict[str, Any]
 ) -> bool:
-    """Whether ``stage`` must run again for these inputs and parameters."""
+    """Whether ``stage`` must run again for these inputs and parameters.
+
+    A result that is not the file its record saw written (truncated, replaced, touched) is
+    stale too: the stage writes it again rather than the next stage failing on it. Records
+    written before results had fingerprints are taken at their word.
+    """
     record = read_record(session_root, stage)
-    if record is None or not result_path(session_root, stage).exists():
+    result = result_path(session_root, stage)
+    if record is None or not result.exists():
+        return True
+    if "output" in record and record["output"] != file_fingerprint(result):
         return True
     return record.get("inputs") != inputs or record.get("parameters") != _as_json(parameters)
 

@@ -53,6 +53,7 @@ from pipeline.atomic import atomic_path
 from pipeline.calibration import UNDISTORT_TOLERANCE_PX, Calibration
 from pipeline.capture import Capture
 from pipeline.errors import InputError
+from pipeline.npz_io import read_npz
 from pipeline.progress import Progress, no_progress
 from pipeline.results import result_path
 from pipeline.session import Session
@@ -463,11 +464,7 @@ def read_keypoints3d(
     path = result_path(Path(session_root), "triangulate")
     if not path.is_file():
         raise InputError(path, "does not exist (run the triangulate stage first)")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {key: np.asarray(data[key]) for key in data.files}
-    except (OSError, ValueError, EOFError) as error:
-        raise InputError(path, f"cannot be read as .npz ({error})") from None
+    arrays = read_npz(path)
     missing = [key for key in ("xyz", "inliers", "reproj_error") if key not in arrays]
     if missing:
         raise InputError(path, f"has no array {missing[0]!r}")

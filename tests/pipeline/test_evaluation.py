@@ -136,15 +136,31 @@ def test_a_corrupt_result_is_one_line(session):
     assert len(result.stderr.strip().splitlines()) == 1
 
 
+def test_a_damaged_record_is_stale_not_a_crash(tmp_path):
+    from pipeline.results import record_path
+
+    (tmp_path / "results").mkdir()
+    result_path(tmp_path, "filter").write_bytes(b"x")
+    for damage in (b"\xff\xfe not utf-8", b"[1, 2]", b"[" * 100_000, b"{"):
+        record_path(tmp_path, "filter").write_bytes(damage)
+        assert is_stale(tmp_path, "filter", {}, {})
+
+
 def test_records_tell_what_is_stale(tmp_path):
     (tmp_path / "results").mkdir()
     source = tmp_path / "keypoints2d.npz"
     source.write_bytes(b"a")
     inputs = {"keypoints2d": file_fingerprint(source), "offsets": value_fingerprint({"a": 1})}
     assert is_stale(tmp_path, "triangulate", inputs, {"threshold_px": 4})
+    result = result_path(tmp_path, "triangulate")
+    result.write_bytes(b"x" * 100)
     write_record(tmp_path, "triangulate", inputs, {"threshold_px": 4})
-    result_path(tmp_path, "triangulate").write_bytes(b"x")
     assert not is_stale(tmp_path, "triangulate", inputs, {"threshold_px": 4})
+    # A damaged result (here truncated) is not up to date, whatever its record says.
+    result.write_bytes(b"x" * 50)
+    assert is_stale(tmp_path, "triangulate", inputs, {"threshold_px": 4})
+    result.write_bytes(b"x" * 100)
+    write_record(tmp_path, "triangulate", inputs, {"threshold_px": 4})
     assert is_stale(tmp_path, "triangulate", inputs, {"threshold_px": 5})
     changed = dict(inputs, offsets=value_fingerprint({"a": 2}))
     assert is_stale(tmp_path, "triangulate", changed, {"threshold_px": 4})

@@ -296,7 +296,7 @@ def test_missing_or_bad_keypoints3d_is_an_input_error(tmp_path):
     with pytest.raises(InputError, match="has no array 'xyz'"):
         run_filter(root)
     path.write_bytes(b"not a zip")
-    with pytest.raises(InputError, match="cannot be read"):
+    with pytest.raises(InputError, match=r"is not an \.npz file"):
         run_filter(root)
 
 

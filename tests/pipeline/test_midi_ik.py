@@ -348,7 +348,7 @@ def test_read_fit_names_the_file_and_the_problem(tmp_path, one_wrong_one_omitted
     with pytest.raises(InputError, match=r"'transl' must have shape \(6, 2, 3\)"):
         midi_ik.read_fit(missing)
     missing.write_bytes(b"not a zip")
-    with pytest.raises(InputError, match=r"not a readable \.npz"):
+    with pytest.raises(InputError, match=r"is not an \.npz file"):
         midi_ik.read_fit(missing)
     np.savez(missing, **fit)
     assert set(midi_ik.read_fit(missing)) == set(fit)

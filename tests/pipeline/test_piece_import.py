@@ -56,6 +56,12 @@ def test_ik_refines_an_imported_piece(piece, tmp_path):
     outcomes = process_session(session, ["ik"])
     assert [o.status for o in outcomes] == ["ran"]
     assert result_path(session, "ik").is_file()
+    # It has no keypoints: evaluate counts its frames from its results.
+    from pipeline.evaluation import evaluate_session
+
+    report = evaluate_session(session)
+    assert report["frames"] == len(piece[1]["joints"])
+    assert report["f1_after_ik"] is not None and report["f1_before_ik"] is not None
 
 
 def test_a_bad_piece_or_a_used_folder_is_one_line(piece, tmp_path):

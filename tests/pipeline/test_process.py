@@ -72,7 +72,8 @@ def test_changing_an_offset_makes_triangulation_and_what_follows_stale(processed
     data = json.loads((copy / "session.json").read_text())
     data["sync"]["camera_offsets"]["cam1"] += 0.5
     (copy / "session.json").write_text(json.dumps(data))
-    outcomes = process_session(copy, ["triangulate", "filter"])
+    # Set by hand on purpose (the keypoints may call half a frame a disagreement).
+    outcomes = process_session(copy, ["triangulate", "filter"], keep_sync=True)
     assert [o.status for o in outcomes] == ["ran", "ran"]
 
 

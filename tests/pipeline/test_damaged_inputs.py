@@ -1,0 +1,113 @@
+"""Damaged and hostile files: one line naming the file, never a traceback or a huge allocation."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.npz_io import read_npz
+from pipeline.process import process_session
+from pipeline.results import result_path
+from tests.test_cli import assert_one_line_error, run_main
+
+
+def npz_with_member(path, name: str, header: dict, data: bytes) -> None:
+    """An archive whose member ``name`` has any header and any bytes after it."""
+    buffer = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buffer, header)
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr(f"{name}.npy", buffer.getvalue() + data)
+
+
+def test_read_npz_refuses_damage_before_it_allocates(tmp_path):
+    good = tmp_path / "good.npz"
+    np.savez(good, xyz=np.zeros((3, 2, 21, 3), np.float32), flags=np.ones(3, bool))
+    arrays = read_npz(good)
+    assert arrays["xyz"].shape == (3, 2, 21, 3) and arrays["flags"].dtype == bool
+    cases = {
+        "truncated.npz": "truncated one",
+        "huge.npz": "declares 800,000,000,000 bytes",
+        "short.npz": "'xyz' is truncated: its header declares 8,000 bytes",
+        "objects.npz": "'xyz' holds Python objects",
+        "text.npz": "is not an .npz file",
+    }
+    (tmp_path / "truncated.npz").write_bytes(good.read_bytes()[:200])
+    npz_with_member(tmp_path / "huge.npz", "xyz",
+                    {"descr": "<f8", "fortran_order": False, "shape": (10**11,)}, b"\0" * 64)
+    npz_with_member(tmp_path / "short.npz", "xyz",
+                    {"descr": "<f8", "fortran_order": False, "shape": (1000,)}, b"\0" * 64)
+    np.savez(tmp_path / "objects.npz", xyz=np.array([{"a": 1}], dtype=object))
+    (tmp_path / "text.npz").write_text("hello")
+    for name, problem in cases.items():
+        with pytest.raises(InputError, match=problem) as raised:
+            read_npz(tmp_path / name)
+        assert str(raised.value).startswith(str(tmp_path / name))
+        assert "\n" not in str(raised.value)
+    with pytest.raises(InputError, match="has no array 'inliers'"):
+        read_npz(good, ["xyz", "inliers"])
+    with pytest.raises(InputError, match=r"no such file \(run the filter stage first\)"):
+        read_npz(tmp_path / "missing.npz", missing_hint="run the filter stage first")
+
+
+@pytest.fixture()
+def processed(processed_synthetic_session, tmp_path):
+    folder = tmp_path / "session"
+    shutil.copytree(processed_synthetic_session, folder)
+    return folder
+
+
+def test_a_truncated_result_is_stale_and_made_again(processed):
+    path = result_path(processed, "triangulate")
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    outcomes = process_session(processed)
+    status = {o.stage: o.status for o in outcomes}
+    assert status["triangulate"] == "ran" and status["filter"] == "ran"
+    assert read_npz(path)["xyz"].shape[1:] == (2, 21, 3)
+
+
+def test_a_damaged_result_read_by_a_later_stage_alone_is_one_line(processed):
+    path = result_path(processed, "filter")
+    path.write_bytes(b"PK\x03\x04 not really")
+    result = run_main("process", str(processed), "--stages", "fit", "--force")
+    assert_one_line_error(result, "filtered.npz", "is not an .npz file")
+
+
+@pytest.mark.parametrize(
+    ("damage", "fragment"),
+    [
+        (lambda g: (g / "sync.json").write_text("[1, 2]"), "needs 'camera_offsets'"),
+        (lambda g: (g / "sync.json").write_text('{"camera_offsets": {}}'), "needs 'midi_offset_s'"),
+        (lambda g: (g / "sync.json").write_bytes(b"\xff\xfe"), "cannot be read as JSON"),
+        (lambda g: (g / "sync.json").write_text("[" * 100_000), "cannot be read as JSON"),
+        (lambda g: np.savez(g / "joints3d.npz", xyz=np.zeros((4, 21, 3))), "'xyz' must be a"),
+        (lambda g: np.savez(g / "joints3d.npz", xyz=np.array([None])), "holds Python objects"),
+        (lambda g: np.savez(g / "outliers.npz", cam0=np.zeros((1, 2, 21), bool)),
+         "has no array for camera"),
+    ],
+)
+def test_evaluate_checks_its_inputs(processed, damage, fragment):
+    damage(processed / "ground_truth")
+    assert_one_line_error(run_main("evaluate", str(processed), "--json"), fragment)
+
+
+def test_evaluate_refuses_a_result_without_inliers(processed):
+    path = result_path(processed, "triangulate")
+    arrays = read_npz(path)
+    del arrays["inliers"]
+    np.savez(path, **arrays)
+    assert_one_line_error(run_main("evaluate", str(processed), "--json"), "has no array 'inliers'")
+
+
+def test_keypoints_without_frames_are_refused(processed):
+    path = processed / "keypoints2d.npz"
+    cameras = json.loads((processed / "session.json").read_text())["cameras"]
+    np.savez(path, **{f"{c}/xy": np.zeros((0, 2, 21, 2), np.float32) for c in cameras},
+             **{f"{c}/score": np.zeros((0, 2, 21), np.float32) for c in cameras})
+    assert_one_line_error(run_main("process", str(processed), "--force"), "has no frames")
+    assert_one_line_error(run_main("evaluate", str(processed)), "holds no frames")
