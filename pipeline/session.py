@@ -20,12 +20,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pipeline import json_limits
 from pipeline.atomic import atomic_write_text
 from pipeline.errors import InputError
 
 FORMAT = "furelise-session"
 VERSION = 1
 FILENAME = "session.json"
+
+# What a session may hold (docs/reliability.md): values outside are refused when it is read.
+#: Frames per second (inclusive): a film's 1 fps up to a high-speed camera's.
+FPS_RANGE = (1.0, 1000.0)
+#: A camera's offset (frames): about four and a half hours at 59.94 fps either way.
+OFFSET_FRAMES_RANGE = (-1e6, 1e6)
+#: The MIDI offset (s): a day either way.
+MIDI_OFFSET_S_RANGE = (-86_400.0, 86_400.0)
+#: Cameras in one session.
+MAX_CAMERAS = 64
 
 _KNOWN_KEYS = (
     "format",
@@ -198,7 +209,7 @@ def session_from_dict(data: Any, root: Path, *, source: Path | None = None) -> S
     if not isinstance(data, dict):
         raise InputError(source, "must hold a JSON object")
     _check_format(data, check)
-    fps = check.positive_number(data, "fps")
+    fps = check.number_in(data, "fps", FPS_RANGE)
     cameras = _check_cameras(data, check)
     videos = _check_videos(data, cameras, check)
     midi = check.relative_path(data, "midi")
@@ -226,12 +237,7 @@ def _read_json(json_path: Path) -> Any:
         raise InputError(json_path, "no such session file") from None
     except (OSError, UnicodeDecodeError) as error:
         raise InputError(json_path, f"cannot be read ({error})") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as error:
-        raise InputError(
-            json_path, f"not valid JSON: {error.msg} at line {error.lineno} column {error.colno}"
-        ) from None
+    return json_limits.loads(text, json_path)
 
 
 def _check_format(data: dict[str, Any], check: _Checker) -> None:
@@ -257,7 +263,10 @@ def _check_cameras(data: dict[str, Any], check: _Checker) -> list[str]:
             check.fail(
                 "cameras", f"every camera name must be a non-empty string (got {_show(name)})"
             )
-    duplicates = sorted({name for name in cameras if cameras.count(name) > 1})
+    if len(cameras) > MAX_CAMERAS:
+        check.fail("cameras", f"lists {len(cameras):,} cameras (at most {MAX_CAMERAS})")
+    seen: set[str] = set()
+    duplicates = sorted({name for name in cameras if name in seen or seen.add(name)})
     if duplicates:
         check.fail("cameras", f"names must be unique ({', '.join(duplicates)} repeated)")
     return list(cameras)
@@ -287,14 +296,14 @@ def _check_sync(sync: Any, cameras: list[str], check: _Checker) -> SyncOffsets:
         key = f"sync.camera_offsets.{camera}"
         if camera not in cameras:
             check.fail(key, f"names a camera that is not in 'cameras' ({_list(cameras)})")
-        camera_offsets[camera] = check.finite_number(offsets, camera, key_name=key)
+        camera_offsets[camera] = check.number_in(offsets, camera, OFFSET_FRAMES_RANGE, key)
     if camera_offsets[cameras[0]] != 0.0:
         check.fail(
             f"sync.camera_offsets.{cameras[0]}",
             f"the reference camera's offset must be 0 (got {camera_offsets[cameras[0]]:g})",
         )
     midi_offset_s = (
-        check.finite_number(sync, "midi_offset_s", key_name="sync.midi_offset_s")
+        check.number_in(sync, "midi_offset_s", MIDI_OFFSET_S_RANGE, "sync.midi_offset_s")
         if "midi_offset_s" in sync
         else 0.0
     )
@@ -323,6 +332,20 @@ class _Checker:
             self.fail(key_name or key, f"must be a finite number (got {_show(value)})")
         return float(value)
 
+    def number_in(
+        self,
+        table: dict[str, Any],
+        key: str,
+        bounds: tuple[float, float],
+        key_name: str | None = None,
+    ) -> float:
+        """A finite number within ``bounds`` (inclusive; a lower bound of 0 is exclusive)."""
+        value = self.finite_number(table, key, key_name)
+        low, high = bounds
+        if not (low < value <= high if low == 0 else low <= value <= high):
+            self.fail(key_name or key, f"must lie in {_bounds(bounds)} (got {value:g})")
+        return value
+
     def positive_number(self, table: dict[str, Any], key: str) -> float:
         value = self.finite_number(table, key)
         if value <= 0:
@@ -341,6 +364,11 @@ class _Checker:
                 key_name, f"must be relative to the session folder (got the absolute path {value})"
             )
         return value
+
+
+def _bounds(bounds: tuple[float, float]) -> str:
+    low, high = bounds
+    return f"({low:g}, {high:g}]" if low == 0 else f"[{low:g}, {high:g}]"
 
 
 def _show(value: Any) -> str:

@@ -98,7 +98,14 @@ def test_save_as_writes_into_another_folder(tmp_path):
     [
         (lambda d: d.update(format="something-else"), "'format' must be \"furelise-session\""),
         (lambda d: d.update(version="1"), "'version' must be a positive whole number"),
-        (lambda d: d.update(fps=0), "'fps' must be positive"),
+        (lambda d: d.update(fps=0), "'fps' must lie in [1, 1000] (got 0)"),
+        (lambda d: d.update(fps=1e-300), "'fps' must lie in [1, 1000]"),
+        (lambda d: d.update(fps=1e308), "'fps' must lie in [1, 1000]"),
+        (lambda d: d["sync"]["camera_offsets"].update(cam1=1e300),
+         "'sync.camera_offsets.cam1' must lie in [-1e+06, 1e+06]"),
+        (lambda d: d["sync"].update(midi_offset_s=-1e9), "'sync.midi_offset_s' must lie in"),
+        (lambda d: d.update(cameras=[f"c{i}" for i in range(40_000)]),
+         "'cameras' lists 40,000 cameras"),
         (lambda d: d.update(fps="fast"), "'fps' must be a finite number"),
         (lambda d: d.update(cameras=[]), "'cameras' must be a non-empty list"),
         (
@@ -135,8 +142,23 @@ def test_validation_names_the_file_the_key_and_the_problem(tmp_path, edit, expec
 
 def test_nan_offset_is_refused(tmp_path):
     path = write(tmp_path, json.dumps(contract_example()).replace('"cam1": 12.0', '"cam1": NaN'))
-    with pytest.raises(InputError, match=r"'sync\.camera_offsets\.cam1' must be a finite number"):
+    with pytest.raises(InputError, match=r"holds NaN, which is not a number JSON allows"):
         load_session(path)
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ('{"fps": ' + "9" * 400 + "}", "holds a number of 400 digits"),
+        ('{"fps": ' + "9" * 5000 + "}", "holds a number of 5000 digits"),
+        ('{"fps": 1e400}', "beyond a float's range"),
+        ("[" * 100_000, "nests 100000 levels deep"),
+    ],
+)
+def test_numbers_and_nesting_beyond_reason_are_one_line(tmp_path, text, problem):
+    with pytest.raises(InputError, match=problem) as raised:
+        load_session(write(tmp_path, text))
+    assert "session.json" in str(raised.value) and "\n" not in str(raised.value)
 
 
 def test_a_newer_version_is_refused_clearly(tmp_path):
