@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from PySide6.QtCore import QObject, Signal
 from PySide6.QtGui import QUndoStack
 
+from pipeline import json_limits
 from pipeline.atomic import atomic_write_text
 from pipeline.capture import Capture, load_capture
 from pipeline.errors import InputError
@@ -348,9 +349,10 @@ class SessionDocument(QObject):
         if not path.is_file():
             return False
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise InputError(path, f"cannot be read as JSON ({error})") from None
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as error:
+            raise InputError(path, f"cannot be read ({error})") from None
+        data = json_limits.loads(text, path)
         recovered = session_from_dict(data, self.root, source=path)
         if recovered.cameras != self.cameras:
             raise InputError(path, "holds other cameras than the session: not recovered")

@@ -64,6 +64,16 @@ _UNDISTORT_CRITERIA = (
 )
 
 # Tolerance (relative to the largest intrinsic) for entries of K that must be 0 or 1.
+# What a calibration may hold (docs/reliability.md): finite values beyond these are refused.
+#: Pixels a side of an image (an 8K frame is 7680).
+MAX_IMAGE_SIDE_PX = 65_536
+#: A focal length (px): a 16K-wide image behind a long telephoto lens stays below.
+MAX_FOCAL_PX = 1e7
+#: A camera centre's distance from the world origin along any axis, in the calibration's own
+#: unit (a kilometre in millimetres).
+MAX_TRANSLATION = 1e6
+#: A Rodrigues vector's components (radians): angles are wrapped below 2 pi by every writer.
+MAX_ROTATION_RAD = 100.0
 _MATRIX_FORM_TOLERANCE = 1e-9
 # Beyond this condition number K is treated as singular.
 _MAX_MATRIX_CONDITION = 1e12
@@ -645,6 +655,10 @@ def _read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise InputError(path, "not a TOML file (not UTF-8 text)") from None
     except tomllib.TOMLDecodeError as error:
         raise InputError(path, f"not valid TOML: {error}") from None
+    except RecursionError:
+        raise InputError(path, "not valid TOML: nested too deep") from None
+    except (ValueError, OverflowError) as error:  # e.g. an integer of thousands of digits
+        raise InputError(path, f"not valid TOML ({type(error).__name__})") from None
 
 
 def _camera_to_table(camera: Camera) -> dict[str, Any]:
@@ -689,7 +703,7 @@ def _camera_from_table(key: str, table: Any, path: str | os.PathLike[str]) -> Ca
         "rotation": _numbers(table, "rotation", (3,), "3 numbers (a Rodrigues vector)", refuse),
         "translation": _numbers(table, "translation", (3,), "3 numbers (metres)", refuse),
     }
-    problem = _intrinsics_problem(arrays["matrix"])
+    problem = _pose_problem(arrays, size) or _intrinsics_problem(arrays["matrix"])
     if problem is not None:
         raise refuse(problem)
     return Camera(
@@ -717,7 +731,12 @@ def _float_array(value: Any, shape: tuple[int, ...]) -> np.ndarray | None:
     """``value`` as a float64 array of ``shape`` if it is nested lists of numbers, else None."""
     if not shape:
         is_number = isinstance(value, int | float) and not isinstance(value, bool)
-        return np.float64(value) if is_number else None
+        if not is_number:
+            return None
+        try:
+            return np.float64(value)
+        except OverflowError:  # an integer beyond a float: refused as not finite
+            return np.float64(np.inf)
     if not isinstance(value, list) or len(value) != shape[0]:
         return None
     items = [_float_array(item, shape[1:]) for item in value]
@@ -744,6 +763,23 @@ def _size_from_value(value: Any) -> tuple[int, int] | None:
             return None
         size.append(int(item))
     return size[0], size[1]
+
+
+def _pose_problem(arrays: dict[str, np.ndarray], size: tuple[int, int]) -> str | None:
+    """Finite values no real camera has (docs/reliability.md), or None."""
+    if max(size) > MAX_IMAGE_SIDE_PX:
+        return f"size {size[0]}x{size[1]} is beyond {MAX_IMAGE_SIDE_PX} px a side"
+    focal = np.abs(arrays["matrix"][[0, 1], [0, 1]])
+    if focal.max() > MAX_FOCAL_PX:
+        return f"matrix has a focal length of {focal.max():g} px (at most {MAX_FOCAL_PX:g})"
+    # The largest component, not the norm: the norm of 1e300 overflows.
+    distance = float(np.abs(arrays["translation"]).max())
+    if distance > MAX_TRANSLATION:
+        return (f"translation is {distance:g} from the origin (at most {MAX_TRANSLATION:g} in "
+                f"the calibration's unit)")
+    if float(np.abs(arrays["rotation"]).max()) > MAX_ROTATION_RAD:
+        return f"rotation turns by more than {MAX_ROTATION_RAD:g} radians (not a Rodrigues vector)"
+    return None
 
 
 def _intrinsics_problem(matrix: np.ndarray) -> str | None:

@@ -43,7 +43,6 @@ naming the file, the frame and the problem.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -53,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline import json_limits
 from pipeline.calibration import Camera
 from pipeline.capture import Capture
 from pipeline.errors import InputError
@@ -299,12 +299,7 @@ def _read_json(path: Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as error:
         raise InputError(path, f"cannot be read ({error})") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as error:
-        raise InputError(
-            path, f"not valid JSON: {error.msg} at line {error.lineno} column {error.colno}"
-        ) from None
+    return json_limits.loads(text, path, allow_nan=True)
 
 
 def _for_camera(data: Any, camera: str | None, fail: _Fail, frame_keys: Sequence[str]) -> Any:

@@ -54,6 +54,7 @@ import scipy.ndimage
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
+from pipeline import json_limits
 from pipeline.atomic import atomic_write_text
 from pipeline.capture import Capture
 from pipeline.errors import InputError
@@ -1864,11 +1865,12 @@ def read_sync_result(session_root: str | os.PathLike[str]) -> SyncResult:
     """
     path = result_path(Path(session_root), "sync")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(path, "no sync result (run the sync stage)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+    except (OSError, UnicodeDecodeError) as error:
         raise InputError(path, f"cannot be read ({error})") from None
+    data = json_limits.loads(text, path)
     try:
         return _result_from_json(data)
     except (KeyError, TypeError, ValueError, AttributeError) as error:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import shutil
 import zipfile
 
@@ -111,3 +112,68 @@ def test_keypoints_without_frames_are_refused(processed):
              **{f"{c}/score": np.zeros((0, 2, 21), np.float32) for c in cameras})
     assert_one_line_error(run_main("process", str(processed), "--force"), "has no frames")
     assert_one_line_error(run_main("evaluate", str(processed)), "holds no frames")
+
+
+# ----------------------------------------------------------------------------------------------
+# Numbers that parse but do not fit, values no camera has
+
+
+def calibration_text(**changes) -> str:
+    """A one-camera calibration.toml, with any of its values replaced by raw TOML text."""
+    values = {
+        "size": "[640, 360]",
+        "matrix": "[[500.0, 0.0, 320.0], [0.0, 500.0, 180.0], [0.0, 0.0, 1.0]]",
+        "distortions": "[0.0, 0.0, 0.0, 0.0, 0.0]",
+        "rotation": "[0.1, 0.2, 0.3]",
+        "translation": "[0.1, 0.2, 1.5]",
+    }
+    values.update(changes)
+    body = "\n".join(f"{key} = {value}" for key, value in values.items())
+    return f'[cam_0]\nname = "cam0"\n{body}\n'
+
+
+@pytest.mark.parametrize(
+    ("changes", "problem"),
+    [
+        ({"translation": "[1" + "0" * 400 + ", 0.0, 0.0]"}, "translation must be finite"),
+        ({"translation": "[1" + "0" * 5000 + ", 0.0, 0.0]"}, "not valid TOML"),
+        ({"rotation": "[" * 20_000 + "]" * 20_000}, "not valid TOML"),
+        ({"translation": "[1e300, 0.0, 0.0]"}, "translation is 1e+300 from the origin"),
+        ({"size": "[640000, 360]"}, "beyond 65536 px a side"),
+        ({"matrix": "[[1e12, 0.0, 320.0], [0.0, 1e12, 180.0], [0.0, 0.0, 1.0]]"},
+         "focal length of 1e+12 px"),
+        ({"rotation": "[1e6, 0.0, 0.0]"}, "not a Rodrigues vector"),
+    ],
+)
+def test_a_calibration_beyond_reason_is_one_line(tmp_path, changes, problem):
+    from pipeline.calibration import load_calibration
+
+    path = tmp_path / "calibration.toml"
+    path.write_text(calibration_text(**changes), encoding="utf-8")
+    with pytest.raises(InputError, match=re.escape(problem)) as raised:
+        load_calibration(path)
+    assert str(raised.value).startswith(str(path)) and "\n" not in str(raised.value)
+
+
+def test_the_unchanged_calibration_loads(tmp_path):
+    from pipeline.calibration import load_calibration
+
+    path = tmp_path / "calibration.toml"
+    path.write_text(calibration_text(), encoding="utf-8")
+    assert load_calibration(path)["cam0"].size == (640, 360)
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ("[" + "9" * 5000 + "]", "holds a number of 5000 digits"),
+        ("[" * 100_000, "nests 100000 levels deep"),
+    ],
+)
+def test_detector_json_beyond_reason_is_one_line(tmp_path, text, problem):
+    from pipeline.keypoint_import import import_keypoints
+
+    path = tmp_path / "mp.json"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(InputError, match=problem):
+        import_keypoints(path, "mediapipe", (640, 360))
