@@ -85,18 +85,74 @@ def _builtin_globals() -> dict[tuple[str, str], Any]:
 DEFAULT_ALLOWED: Mapping[tuple[str, str], Any] = {**_builtin_globals(), **_numpy_globals()}
 
 
-class _RestrictedUnpickler(pickle.Unpickler):
-    """Resolves globals from a table; never imports."""
+#: A pickle may ask for at most this many bytes beyond twice its own size in one allocation: its
+#: arrays' data is in the file, so a small file that asks for gigabytes is lying.
+ALLOCATION_SLACK_BYTES = 64 << 20
 
-    def __init__(self, file: IO[bytes], allowed: Mapping[tuple[str, str], Any], encoding: str):
+
+class _RestrictedUnpickler(pickle.Unpickler):
+    """Resolves globals from a table; never imports. The callables that allocate by a number
+    they are given (``bytes(n)``, ``bytearray(n)``, numpy's array constructors) are wrapped to
+    refuse sizes the file cannot hold."""
+
+    def __init__(
+        self,
+        file: IO[bytes],
+        allowed: Mapping[tuple[str, str], Any],
+        encoding: str,
+        max_bytes: int,
+    ):
         super().__init__(file, encoding=encoding)
         self._allowed = allowed
+        self._max_bytes = max_bytes
 
     def find_class(self, module: str, name: str) -> Any:
         try:
-            return self._allowed[(module, name)]
+            found = self._allowed[(module, name)]
         except KeyError:
             raise _Refused(f"{module}.{name}") from None
+        return self._guarded(found)
+
+    def _guarded(self, found: Any) -> Any:
+        limit = self._max_bytes
+        if found in (bytes, bytearray):
+            def sized(*args, _type=found):
+                if args and isinstance(args[0], int) and args[0] > limit:
+                    raise _TooLarge(f"{_type.__name__}({args[0]:,})", limit)
+                return _type(*args)
+            return sized
+        if found is _RECONSTRUCT:
+            def reconstruct(cls, shape, dtype_code):
+                _check_size(shape, 1, limit)
+                return _RECONSTRUCT(np.ndarray if cls is _GUARDED_NDARRAY else cls, shape,
+                                    dtype_code)
+            return reconstruct
+        if found is np.ndarray:
+            return _GUARDED_NDARRAY
+        return found
+
+
+class _TooLarge(pickle.UnpicklingError):
+    def __init__(self, what: str, limit: int) -> None:
+        super().__init__(f"asks for {what} bytes, more than a pickle of this size can hold "
+                         f"({limit:,})")
+
+
+_RECONSTRUCT = np.empty(0).__reduce__()[0]
+
+
+def _check_size(shape: Any, itemsize: int, limit: int) -> None:
+    dims = shape if isinstance(shape, tuple | list) else (shape,)
+    if all(isinstance(d, int) for d in dims):
+        total = itemsize
+        for d in dims:
+            total *= max(d, 0)
+        if total > limit:
+            raise _TooLarge(f"an array of shape {tuple(dims)}, {total:,}", limit)
+
+
+def _GUARDED_NDARRAY(*args, **kwargs):
+    raise pickle.UnpicklingError("numpy.ndarray called directly (not as numpy pickles arrays)")
 
 
 class _Refused(pickle.UnpicklingError):
@@ -104,12 +160,24 @@ class _Refused(pickle.UnpicklingError):
 
 
 def _unpickle(
-    file: IO[bytes], where: str | None, allowed: Mapping[tuple[str, str], Any], encoding: str
+    file: IO[bytes],
+    where: str | None,
+    allowed: Mapping[tuple[str, str], Any],
+    encoding: str,
+    size: int | None = None,
 ) -> Any:
+    if size is None:
+        try:
+            size = os.fstat(file.fileno()).st_size
+        except (AttributeError, OSError, io.UnsupportedOperation):
+            size = 1 << 30  # a stream of unknown length: a gigabyte at most
+    max_bytes = 2 * size + ALLOCATION_SLACK_BYTES
     try:
-        return _RestrictedUnpickler(file, allowed, encoding).load()
+        return _RestrictedUnpickler(file, allowed, encoding, max_bytes).load()
     except _Refused as refused:
         raise InputError(where, f"refusing to load this pickle: it asks for {refused}") from None
+    except _TooLarge as large:
+        raise InputError(where, f"refusing to load this pickle: it {large}") from None
     except InputError:
         raise
     except EOFError:
@@ -183,4 +251,4 @@ def safe_loads(
     where: str | None = None,
 ) -> Any:
     """:func:`safe_load` for bytes in memory; ``where`` names them in error messages."""
-    return _unpickle(io.BytesIO(data), where, _table(allow), encoding)
+    return _unpickle(io.BytesIO(data), where, _table(allow), encoding, size=len(data))

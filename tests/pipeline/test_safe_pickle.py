@@ -188,3 +188,33 @@ def test_allow_maps_a_global_to_a_stand_in():
         safe_loads(data)
     out = safe_loads(data, allow={("my.module", "Thing"): _StandIn})
     assert isinstance(out, _StandIn) and out.args == (1,)
+
+
+@pytest.mark.parametrize(
+    "blob",
+    [
+        b"cbuiltins\nbytearray\n(I2200000000\ntR.",  # 36 bytes asking for 2.2 GB
+        b"cbuiltins\nbytes\n(I2200000000\ntR.",
+        pickle.dumps(
+            type("Huge", (), {"__reduce__": lambda self: (
+                np.empty(0).__reduce__()[0], (np.ndarray, (10**10,), b"b"))})(),
+            protocol=2,
+        ),
+    ],
+)
+def test_a_small_pickle_cannot_ask_for_gigabytes(blob):
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        with pytest.raises(InputError, match="more than a pickle of this size can hold"):
+            safe_loads(blob, where="motion.pkl")
+        assert tracemalloc.get_traced_memory()[1] < 50e6
+    finally:
+        tracemalloc.stop()
+
+
+def test_arrays_as_large_as_their_file_still_load():
+    array = np.arange(3_000_000, dtype=np.float32).reshape(1000, 3000)
+    for protocol in (2, 4, 5):
+        np.testing.assert_array_equal(safe_loads(pickle.dumps(array, protocol=protocol)), array)
