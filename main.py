@@ -332,7 +332,10 @@ def _process(args: argparse.Namespace) -> int:
         except Exception as error:  # a bug in one session's processing: the batch goes on
             if not batch:
                 raise
-            _report_bug("process", error)
+            if isinstance(error, OSError):
+                _report_os_error("process", error)
+            else:
+                _report_bug("process", error)
             failed.append(path)
     if batch:
         done = len(args.session) - len(failed)
@@ -397,9 +400,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return _quiet_broken_pipe()
+    except OSError as error:
+        return _report_os_error(command, error)
     except Exception as error:  # a bug: one line and a log, never a traceback at the user
         _report_bug(command, error)
         return EXIT_BUG
+
+
+def _report_os_error(command: str, error: OSError) -> int:
+    """A file the system refused (read-only, disk full, gone) is the environment's problem: one
+    line naming it, exit 2; an OSError about no file is a bug."""
+    if error.filename is None:
+        _report_bug(command, error)
+        return EXIT_BUG
+    print(f"main.py {command}: {error.filename}: {error.strerror or error}", file=sys.stderr)
+    return EXIT_BAD_INPUT
 
 
 def _quiet_broken_pipe() -> int:

@@ -13,6 +13,8 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
+from pipeline.errors import InputError
+
 
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> Iterator[Path]:
@@ -26,11 +28,21 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
         Suffix of the temporary file (some writers, such as ``numpy.savez``, add their own
         extension unless the name already ends with it). Defaults to the target's suffix.
 
-    On an exception the temporary file is removed and ``target`` is left as it was.
+    On an exception the temporary file is removed and ``target`` is left as it was. A folder
+    that cannot be written is an :class:`~pipeline.errors.InputError` naming the target. The
+    temporary files that killed writes of the same target left behind (their process is gone)
+    are removed first.
     """
     target = Path(target)
     suffix = target.suffix if suffix is None else suffix
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=target.parent)
+    prefix = f".{target.name}.{TEMPORARY_MARK}"
+    _remove_orphans(target.parent, prefix, suffix)
+    try:
+        fd, tmp_name = tempfile.mkstemp(
+            prefix=f"{prefix}{os.getpid()}.", suffix=suffix, dir=target.parent
+        )
+    except OSError as error:
+        raise InputError(target, f"cannot be written ({error.strerror or error})") from None
     os.close(fd)
     tmp = Path(tmp_name)
     # mkstemp makes the file private (0600); give it the mode a plain open() would have.
@@ -41,10 +53,42 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
         yield tmp
         _fsync_file(tmp)
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as error:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+        if isinstance(error, PermissionError | IsADirectoryError | NotADirectoryError):
+            raise InputError(target, f"cannot be written ({error.strerror or error})") from None
         raise
+
+
+#: Temporary files are named ``.<target>.tmp-<pid>.<random><suffix>``: the writer's process id
+#: tells a later writer whether the file is another's write in progress or a killed one's orphan.
+TEMPORARY_MARK = "tmp-"
+
+
+def _remove_orphans(folder: Path, prefix: str, suffix: str) -> None:
+    """Remove the temporary files of earlier writes of the same target whose process is gone."""
+    try:
+        candidates = [p for p in folder.iterdir() if p.name.startswith(prefix)]
+    except OSError:
+        return
+    for path in candidates:
+        pid = path.name[len(prefix) :].split(".", 1)[0]
+        if pid.isdigit() and path.name.endswith(suffix) and not _alive(int(pid)):
+            with contextlib.suppress(OSError):
+                path.unlink()
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # someone else's process, or we cannot tell: leave its file alone
+    return True
 
 
 def atomic_write_bytes(target: str | os.PathLike[str], data: bytes) -> None:

@@ -1362,3 +1362,37 @@ def roll_to_notes(
 def _notes_from_arrays(*arrays: np.ndarray) -> Notes:
     """Unpickle :class:`Notes` (see ``Notes.__reduce__``)."""
     return Notes._trusted(*arrays)
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    """``python -m pipeline.midi FILE...``: a summary line per file, its warnings on stderr;
+    exit 2 with one line at the first file that cannot be read."""
+    import sys
+
+    paths = list(sys.argv[1:] if argv is None else argv)
+    if not paths:
+        print("usage: python -m pipeline.midi FILE...", file=sys.stderr)
+        return 2
+    for path in paths:
+        try:
+            performance = read_midi(path)
+        except InputError as error:
+            print(f"pipeline.midi: {error}", file=sys.stderr)
+            return 2
+        notes = performance.notes
+        keyboard = int(np.count_nonzero(notes.on_keyboard)) if len(notes) else 0
+        span = (
+            f", pitches {int(notes.pitch.min())}-{int(notes.pitch.max())}" if len(notes) else ""
+        )
+        print(
+            f"{path}: type {performance.midi_type}, {len(performance.track_names)} tracks, "
+            f"{performance.duration_s:.2f} s, {len(notes)} notes ({keyboard} on the keyboard)"
+            f"{span}, {len(performance.sustain)} sustain presses"
+        )
+        for warning in performance.warnings:
+            print(f"pipeline.midi: {path}: {warning}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())

@@ -214,7 +214,7 @@ def session_from_dict(data: Any, root: Path, *, source: Path | None = None) -> S
     videos = _check_videos(data, cameras, check)
     midi = check.relative_path(data, "midi")
     calibration = check.relative_path(data, "calibration")
-    keypoints2d = check.relative_path(data, "keypoints2d") if "keypoints2d" in data else None
+    keypoints2d = check.inside_path(data, "keypoints2d") if "keypoints2d" in data else None
     sync = _check_sync(data.get("sync", {}), cameras, check)
     extra = {k: copy.deepcopy(v) for k, v in data.items() if k not in _KNOWN_KEYS}
     return Session(
@@ -350,6 +350,15 @@ class _Checker:
         value = self.finite_number(table, key)
         if value <= 0:
             self.fail(key, f"must be positive (got {value:g})")
+        return value
+
+    def inside_path(self, table: dict[str, Any], key: str) -> str:
+        """A relative path that stays inside the session folder: for files the pipeline writes
+        (a ``..`` would let it write elsewhere)."""
+        value = self.relative_path(table, key)
+        if os.path.normpath(value).split(os.sep)[0] == os.pardir:
+            self.fail(key, f"must lie inside the session folder, since it is written there (got "
+                           f"{value})")
         return value
 
     def relative_path(self, table: dict[str, Any], key: str, key_name: str | None = None) -> str:

@@ -177,3 +177,42 @@ def test_detector_json_beyond_reason_is_one_line(tmp_path, text, problem):
     path.write_text(text, encoding="utf-8")
     with pytest.raises(InputError, match=problem):
         import_keypoints(path, "mediapipe", (640, 360))
+
+
+# ----------------------------------------------------------------------------------------------
+# Writes that fail, writes that were killed
+
+
+def test_a_folder_that_cannot_be_written_is_one_line(tmp_path, monkeypatch):
+    import tempfile
+
+    from pipeline.atomic import atomic_write_text
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(InputError, match=r"cannot be written \(Permission denied\)") as raised:
+        atomic_write_text(tmp_path / "session.json", "{}")
+    assert str(raised.value).startswith(str(tmp_path / "session.json"))
+
+
+def test_a_killed_writes_temporary_file_is_removed_by_the_next_write(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from pipeline.atomic import TEMPORARY_MARK, atomic_write_text
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # its process id is free now (and not reused within this test, in practice)
+    orphan = tmp_path / f".session.json.{TEMPORARY_MARK}{gone.pid}.x1.json"
+    running = tmp_path / f".session.json.{TEMPORARY_MARK}{os.getpid()}.x2.json"
+    other = tmp_path / f".calibration.toml.{TEMPORARY_MARK}{gone.pid}.x3.toml"
+    for path in (orphan, running, other):
+        path.write_text("half")
+    atomic_write_text(tmp_path / "session.json", "{}")
+    assert not orphan.exists()
+    assert running.exists()  # a write in progress (here: this process's own) is left alone
+    assert other.exists()  # another file's temporaries wait for that file's next write
+    assert (tmp_path / "session.json").read_text() == "{}"

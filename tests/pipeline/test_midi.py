@@ -686,3 +686,20 @@ def test_notes_between_slices_by_time() -> None:
 def test_notes_refuse_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         Notes(**kwargs)
+
+
+def test_the_module_command_summarises_files_and_refuses_a_missing_one(tmp_path):
+    import subprocess
+    import sys
+
+    from tests.test_cli import ROOT
+
+    path = tmp_path / "a.mid"
+    write_midi(path, Notes([0.0, 0.5], [0.4, 1.0], [60, 64], [80, 80]))
+    command = [sys.executable, "-m", "pipeline.midi"]
+    good = subprocess.run([*command, str(path)], cwd=ROOT, capture_output=True, text=True)
+    assert good.returncode == 0 and "2 notes (2 on the keyboard), pitches 60-64" in good.stdout
+    bad = subprocess.run([*command, str(tmp_path / "missing.mid")], cwd=ROOT,
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().endswith("missing.mid: no such file")
+    assert len(bad.stderr.strip().splitlines()) == 1

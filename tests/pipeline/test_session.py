@@ -114,6 +114,8 @@ def test_save_as_writes_into_another_folder(tmp_path):
         ),
         (lambda d: d["videos"].update(cam9="v.mp4"), "'videos.cam9' names a camera that is not"),
         (lambda d: d.update(midi=""), "'midi' must be a file name relative"),
+        (lambda d: d.update(keypoints2d="../elsewhere/k.npz"),
+         "'keypoints2d' must lie inside the session folder"),
         (lambda d: d.update(calibration="/etc/calib.toml"), "'calibration' must be relative"),
         (lambda d: d.pop("midi"), "'midi' must be a file name"),
         (
