@@ -42,7 +42,7 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
             prefix=f"{prefix}{os.getpid()}.", suffix=suffix, dir=target.parent
         )
     except OSError as error:
-        raise InputError(target, f"cannot be written ({error.strerror or error})") from None
+        raise InputError(target, f"cannot write: {error.strerror or error}") from None
     os.close(fd)
     tmp = Path(tmp_name)
     # mkstemp makes the file private (0600); give it the mode a plain open() would have.
@@ -57,7 +57,7 @@ def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> It
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         if isinstance(error, PermissionError | IsADirectoryError | NotADirectoryError):
-            raise InputError(target, f"cannot be written ({error.strerror or error})") from None
+            raise InputError(target, f"cannot write: {error.strerror or error}") from None
         raise
 
 

@@ -192,7 +192,7 @@ def test_a_folder_that_cannot_be_written_is_one_line(tmp_path, monkeypatch):
         raise PermissionError(13, "Permission denied")
 
     monkeypatch.setattr(tempfile, "mkstemp", refuse)
-    with pytest.raises(InputError, match=r"cannot be written \(Permission denied\)") as raised:
+    with pytest.raises(InputError, match="cannot write: Permission denied") as raised:
         atomic_write_text(tmp_path / "session.json", "{}")
     assert str(raised.value).startswith(str(tmp_path / "session.json"))
 
