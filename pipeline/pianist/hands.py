@@ -27,7 +27,7 @@ class SplitCosts:
 
     white_pitch_m: float = 0.0235
     max_span: float = 7.5
-    comfortable_span: float = 6.0
+    comfortable_span: float = 5.5
     stretch: float = 3.0
     held_too_wide: float = 10.0
     held_grace_s: float = 0.09
@@ -110,8 +110,10 @@ def _part_cost(part, held, costs: SplitCosts) -> float:
         low, high = min(part[0], np.min(held)), max(part[-1], np.max(held))
         cost += costs.held_too_wide * max(high - low - costs.max_span, 0.0)
         span = high - low
-    # A hand stretched beyond a sixth with the notes it holds: a free hand should help.
-    cost += costs.stretch * max(span - costs.comfortable_span, 0.0)
+    # A hand stretched beyond a sixth with the notes it holds: a free hand should help, the
+    # more so the more fingers must spread inside the stretch.
+    fingers = len(part) + len(held)
+    cost += costs.stretch * max(span - costs.comfortable_span, 0.0) * max(fingers - 1, 1)
     return cost
 
 
