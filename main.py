@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -390,6 +391,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     handler = getattr(args, "handler", _open_empty)
     command = args.command or "open"
+    # numpy's RuntimeWarnings (an empty slice's mean, an overflow) are several lines each on
+    # stderr about values the stages handle; the user sees the stages' own lines instead.
+    warnings.simplefilter("ignore", RuntimeWarning)
     try:
         return handler(args)
     except InputError as error:

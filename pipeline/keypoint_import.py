@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,7 @@ from pipeline import json_limits
 from pipeline.calibration import Camera
 from pipeline.capture import Capture
 from pipeline.errors import InputError
+from pipeline.npz_io import read_npz
 from pipeline.progress import Progress, no_progress
 from pipeline.video import probe_video
 
@@ -546,18 +548,17 @@ def _wholebody_person(person: Any, fail: _Fail, frame: int) -> np.ndarray:
 
 def _read_array(path: Path, image_size, camera) -> np.ndarray:
     fail = _Fail(path)
+    if zipfile.is_zipfile(path):
+        return _from_npz(read_npz(path), camera, fail)
     try:
         loaded = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError) as error:
         raise fail(f"not a readable .npy/.npz file ({error})") from None
-    if isinstance(loaded, np.ndarray):
-        return _array_layout(loaded, fail)
-    with loaded:
-        return _from_npz(loaded, camera, fail)
+    return _array_layout(loaded, fail)
 
 
-def _from_npz(npz: Any, camera: str | None, fail: _Fail) -> np.ndarray:
-    names = list(npz.files)
+def _from_npz(npz: dict[str, np.ndarray], camera: str | None, fail: _Fail) -> np.ndarray:
+    names = list(npz)
     if camera is not None and f"{camera}/xy" in names and f"{camera}/score" in names:
         return _from_contract_pair(npz[f"{camera}/xy"], npz[f"{camera}/score"], fail)
     for key in (camera, "keypoints"):

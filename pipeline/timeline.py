@@ -22,7 +22,6 @@ writes 0 and NaN where nothing was detected).
 from __future__ import annotations
 
 import os
-import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import NamedTuple
@@ -31,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.errors import InputError
+from pipeline.npz_io import read_npz
 from pipeline.session import Session
 from pipeline.video import probe_video
 
@@ -162,28 +162,12 @@ def _read_npz(path: str | os.PathLike[str], cameras: Sequence[str]) -> dict[str,
     file = Path(path)
     if not file.exists():
         raise InputError(path, "keypoints file not found")
-    if file.is_dir():
-        raise InputError(path, "is a folder, not a keypoints file")
-    try:
-        if not zipfile.is_zipfile(file):
-            raise InputError(path, "not a .npz file (not a zip archive)")
-        with np.load(file, allow_pickle=False) as npz:
-            missing = [key for key in wanted if key not in npz.files]
-            if missing:
-                camera = missing[0].split("/")[0]
-                raise InputError(
-                    path, f"has no '{missing[0]}' array (the session lists camera '{camera}')"
-                )
-            return {key: _member(npz, key, path) for key in wanted}
-    except (zipfile.BadZipFile, EOFError, OSError) as error:
-        raise InputError(path, f"not a readable .npz file ({error})") from None
-
-
-def _member(npz, key: str, path) -> np.ndarray:
-    try:
-        return npz[key]
-    except ValueError:  # object arrays need pickle, which is refused
-        raise InputError(path, f"'{key}' holds Python objects, not numbers") from None
+    arrays = read_npz(file)
+    missing = [key for key in wanted if key not in arrays]
+    if missing:
+        camera = missing[0].split("/")[0]
+        raise InputError(path, f"has no '{missing[0]}' array (the session lists camera '{camera}')")
+    return {key: arrays[key] for key in wanted}
 
 
 def _checked_camera(path, camera: str, xy: np.ndarray, score: np.ndarray):

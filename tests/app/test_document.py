@@ -169,7 +169,7 @@ def test_an_autosave_older_than_the_session_is_not_offered(document):
 
 def test_a_corrupt_autosave_is_one_line_and_left_in_place(document):
     autosave_path(document.root).write_text("{not json")
-    with pytest.raises(InputError, match="cannot be read as JSON"):
+    with pytest.raises(InputError, match="not valid JSON"):
         document.recover()
     assert autosave_path(document.root).exists()
     assert document.undo_stack.count() == 0

@@ -236,7 +236,7 @@ def test_missing_and_unreadable_files_are_refused(tmp_path):
     with pytest.raises(InputError, match="keypoints file not found"):
         load_keypoints2d(tmp_path / "none.npz", ["cam0"])
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
-    with pytest.raises(InputError, match=r"bad\.npz: not a \.npz file"):
+    with pytest.raises(InputError, match=r"bad\.npz: is not an \.npz file"):
         load_keypoints2d(tmp_path / "bad.npz", ["cam0"])
     np.savez(tmp_path / "pickled.npz", **{"cam0/xy": np.array([object()]), "cam0/score": [1.0]})
     with pytest.raises(InputError, match=r"pickled\.npz: 'cam0/xy' holds Python objects"):
