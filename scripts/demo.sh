@@ -3,6 +3,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-demo_session}
+rm -f "$out/screenshot.png"  # this script's own file: demo replaces only what it wrote itself
 .venv/bin/python main.py demo "$out"
 if [ -n "${DISPLAY:-}" ] || [ -n "${WAYLAND_DISPLAY:-}" ]; then
   exec .venv/bin/python main.py open "$out"

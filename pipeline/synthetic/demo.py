@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -149,7 +150,9 @@ def write_demo_session(
     calibration = _calibration_for(motion.poses.joints, options)
     offsets = _camera_offsets(calibration.names, rng)
     midi_offset_s = float(rng.uniform(0.25, 0.75))
-    temporary = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    _remove_orphans(out)
+    temporary = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=f"-{os.getpid()}",
+                                      dir=out.parent))
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(temporary, 0o777 & ~umask)  # mkdtemp makes it private
@@ -178,24 +181,119 @@ def write_demo_session(
     )
 
 
+#: Written by ``demo`` into every session it makes: the files it wrote, with their sizes and
+#: modification times. A folder is demo's to replace only when it has this marker and holds
+#: nothing else, all unchanged.
+MARKER = ".furelise-demo.json"
+#: Files another program may leave that do not make a folder the user's (the session lock).
+_IGNORED = frozenset({".furelise.lock"})
+
+
 def _check_destination(out: Path) -> None:
+    """Refuse ``out`` unless it is new, empty, or a demo session exactly as demo wrote it."""
     if not out.parent.is_dir():
         raise InputError(out, f"cannot write the session: folder {out.parent} does not exist")
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / "ground_truth").is_dir():
-        raise InputError(out, "exists and is not empty (and is not a synthetic session to replace)")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    written = _marked_files(out)
+    if written is None:
+        raise InputError(
+            out, "exists and is not empty, and demo did not write it (demo replaces only a "
+                 "session of its own): choose a new or empty folder"
+        )
+    foreign = [name for name, stamp in _files(out).items()
+               if name not in _IGNORED and written.get(name) != stamp]
+    if foreign:
+        shown = ", ".join(sorted(foreign)[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise InputError(
+            out, f"holds {len(foreign)} file(s) demo did not write or that changed since "
+                 f"({shown}): remove them, or choose a new or empty folder"
+        )
+    from pipeline.session_lock import lock_holder
+
+    holder = lock_holder(out)
+    if holder is not None:
+        raise InputError(out, f"is being written by {holder}: close it first")
+
+
+def _files(folder: Path) -> dict[str, list[int]]:
+    """Every file under ``folder`` (relative POSIX path) with its size and modification time."""
+    stamps = {}
+    for path in folder.rglob("*"):
+        if path.is_file() and path.name != MARKER:
+            status = path.stat()
+            stamps[path.relative_to(folder).as_posix()] = [status.st_size, status.st_mtime_ns]
+    return stamps
+
+
+def _marked_files(folder: Path) -> dict[str, list[int]] | None:
+    """The files demo recorded as written into ``folder``, or ``None`` without a valid marker."""
+    try:
+        data = json.loads((folder / MARKER).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    files = data.get("files") if isinstance(data, dict) else None
+    return files if isinstance(files, dict) else None
+
+
+def _write_marker(folder: Path) -> None:
+    text = json.dumps({"format": "furelise-demo-marker", "files": _files(folder)})
+    (folder / MARKER).write_text(text, encoding="utf-8")
 
 
 def _move_into_place(temporary: Path, out: Path) -> None:
-    """Swap the finished folder in; an older synthetic session there is removed after."""
-    old = None
-    if out.exists():
+    """Swap the finished folder in; an older demo session there is removed after.
+
+    Where the system can exchange two names in one step (Linux's ``renameat2``), ``out`` is
+    never missing; elsewhere it is missing between two renames, for microseconds.
+    """
+    _write_marker(temporary)
+    if not out.exists():
+        os.replace(temporary, out)
+        return
+    if not _exchange(temporary, out):
         old = out.with_name(f".{out.name}.old-{os.getpid()}")
         os.replace(out, old)
-    os.replace(temporary, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+        os.replace(temporary, out)
+        temporary = old
+    shutil.rmtree(temporary, ignore_errors=True)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (``renameat2(RENAME_EXCHANGE)``); ``False`` where unsupported."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    result = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
+    return result == 0
+
+
+def _remove_orphans(out: Path) -> None:
+    """The hidden folders of demo runs that were killed before they finished (their process
+    is gone): removed before a new run writes beside them."""
+    ours = re.compile(rf"^\.{re.escape(out.name)}\.(?:old|[a-z0-9_]{{8}})-(\d+)$")
+    for path in out.parent.glob(f".{out.name}.*"):
+        match = ours.match(path.name)
+        if match and path.is_dir() and not _alive(int(match.group(1))):
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
 
 
 # ----------------------------------------------------------------------------------------------
