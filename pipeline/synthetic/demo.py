@@ -195,6 +195,8 @@ def _check_destination(out: Path) -> None:
         raise InputError(out, f"cannot write the session: folder {out.parent} does not exist")
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder")
+    if not os.access(out.parent, os.W_OK):  # said now, not after the performance is computed
+        raise InputError(out, f"cannot write the session: folder {out.parent} is read-only")
     if not out.is_dir() or not any(out.iterdir()):
         return
     written = _marked_files(out)

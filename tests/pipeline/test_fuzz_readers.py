@@ -202,3 +202,42 @@ def test_motion_pkl(tmp_path, motion_bytes, data):
     write_midi(folder / "midi.mid", Notes([0.0], [0.5], [60]))
     (folder / "motion.pkl").write_bytes(data.draw(mutated(motion_bytes) | st.binary(max_size=200)))
     reads_or_refuses(read_piece, folder)
+
+
+def _hand(offset: float) -> list[float]:
+    return [v for j in range(21) for v in (100.0 + offset + j, 200.0 + j, 0.9)]
+
+
+OPENPOSE = [{"version": 1.3, "people": [{"hand_left_keypoints_2d": _hand(0.0),
+                                        "hand_right_keypoints_2d": _hand(300.0)}]}] * 2
+MMPOSE = {
+    "meta_info": {"dataset_name": "coco_wholebody"},
+    "instance_info": [
+        {"frame_id": f + 1, "instances": [{
+            "keypoints": [[100.0 + k, 200.0] for k in range(133)],
+            "keypoint_scores": [0.9] * 133,
+        }]}
+        for f in range(2)
+    ],
+}
+
+
+@FUZZ
+@given(data=st.data(), form=st.sampled_from([("openpose", OPENPOSE), ("mmpose", MMPOSE)]))
+def test_openpose_and_mmpose_json(tmp_path, data, form):
+    from pipeline.keypoint_import import import_keypoints
+
+    name, document = form
+    original = json.dumps(document).encode()
+    path = tmp_path / f"{name}.json"
+    path.write_bytes(data.draw(mutated(original) | st.binary(max_size=200)))
+    reads_or_refuses(lambda p: import_keypoints(p, name, (640, 360)), path)
+
+
+def test_the_fuzzed_documents_are_valid_to_begin_with(tmp_path):
+    from pipeline.keypoint_import import import_keypoints
+
+    for name, document in (("openpose", OPENPOSE), ("mmpose", MMPOSE)):
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(document))
+        assert import_keypoints(path, name, (640, 360))[0].shape[0] == 2
