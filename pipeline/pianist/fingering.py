@@ -33,7 +33,7 @@ class FingeringCosts:
     """Weights of the ergonomic cost, in units of "one white key of hand shift".
 
     Spans are in white-key pitches (23.5 mm at ``hand_scale`` 1) between the lower and the higher
-    finger of a right hand: ``max_span[(1, 5)] = 7.5`` lets an average hand take an octave on
+    finger of a right hand: ``max_span[(1, 5)] = 8.0`` lets an average hand take an octave on
     any keys, not a ninth (a wider chord is rolled, :mod:`pipeline.pianist.articulation`).
     """
 
@@ -59,13 +59,14 @@ class FingeringCosts:
     held_stretch: float = 25.0
     approach_s: float = 0.09
     # What the hand model presses with both fingers (IK on a held two-note chord, average hand):
-    # the thumb reaches an octave from any finger, a ninth from none.
+    # the thumb reaches an octave from any finger, a little more from the little finger (so a
+    # hand of scale 0.9 still takes an octave).
     max_span: dict[tuple[int, int], float] = field(
         default_factory=lambda: {
             (1, 2): 7.0,
             (1, 3): 7.5,
             (1, 4): 7.5,
-            (1, 5): 7.5,
+            (1, 5): 8.0,
             (2, 3): 2.8,
             (2, 4): 4.2,
             (2, 5): 5.8,

@@ -26,7 +26,7 @@ class SplitCosts:
     """Weights, in units of one white key (23.5 mm at scale 1) of hand movement."""
 
     white_pitch_m: float = 0.0235
-    max_span: float = 7.5
+    max_span: float = 8.0
     comfortable_span: float = 5.5
     stretch: float = 3.0
     held_too_wide: float = 10.0

@@ -41,9 +41,9 @@ def test_a_tenth_in_one_hand_is_rolled_from_the_bottom_within_the_first_frames()
 
 
 def test_a_smaller_hand_rolls_more_chords_and_misses_none():
-    # Octaves on every beat in the left hand, a melody in the right.
+    # Ninths (E2-F#3) on every beat in the left hand, a melody in the right.
     onset = np.repeat(np.arange(6) * 0.5, 3)
-    pitch = np.tile([40, 52, 76], 6)
+    pitch = np.tile([40, 54, 76], 6)
     rolled = {}
     for scale in (0.9, 1.1):
         _, p = plan(onset, np.full(18, 0.45), pitch, hands=np.tile([0, 0, 1], 6), hand_scale=scale)
