@@ -4,6 +4,7 @@ Usage (from the repository root)::
 
     .venv/bin/python benchmarks/bench_sync_repertoire.py [--set held-out|tuning|all]
         [--lengths 3,8,20,60] [--seeds 1,2] [--rooms demo,studio] [--cameras 5]
+        [--pieces mazurka,h186]
 
 For every piece of the virtual pianist's repertoire (music21's keyboard music and the built-in
 piece; ``pipeline/synthetic/repertoire.py``), length and seed, the demo writes a session without
@@ -67,12 +68,15 @@ class Tally:
     seconds: float = 0.0
 
 
-def pieces(which: str) -> list[tuple[str, object]]:
-    """(name, Score) of the repertoire: ``held-out``, ``tuning`` or ``all``."""
+def pieces(which: str, names: list[str] | None = None) -> list[tuple[str, object]]:
+    """(name, Score) of the repertoire: ``held-out``, ``tuning`` or ``all``; with ``names``,
+    only the pieces whose music21 path contains one of them."""
     from pipeline.synthetic.repertoire import keyboard_pieces
 
     chosen = []
     for piece, score in keyboard_pieces():
+        if names and not any(name in piece.path for name in names):
+            continue
         if which == "all" or (which == "held-out") == piece.held_out:
             chosen.append((piece.path, score))
     return chosen
@@ -175,13 +179,15 @@ def main() -> None:
     parser.add_argument("--seeds", default="1,2")
     parser.add_argument("--rooms", default="demo,studio")
     parser.add_argument("--cameras", type=int, default=5)
+    parser.add_argument("--pieces", help="comma-separated parts of music21 paths to keep")
     args = parser.parse_args()
     lengths = [float(x) for x in args.lengths.split(",")]
     seeds = [int(x) for x in args.seeds.split(",")]
     rooms = args.rooms.split(",")
     tallies = {room: Tally() for room in rooms}
     with tempfile.TemporaryDirectory() as scratch:
-        for name, score in pieces(args.set):
+        names = args.pieces.split(",") if args.pieces else None
+        for name, score in pieces(args.set, names):
             for seconds in lengths:
                 if seconds > score.duration_s + 1:
                     continue
