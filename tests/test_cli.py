@@ -167,3 +167,24 @@ def test_a_reader_that_goes_away_ends_the_output_quietly(processed_synthetic_ses
     reader.stdin.close()
     assert "Traceback" not in result.stderr and "BrokenPipe" not in result.stderr
     assert result.returncode == 141, result.stderr  # as a shell reports a piped command
+
+
+def test_a_bug_in_one_session_of_a_batch_does_not_stop_the_others(monkeypatch, tmp_path, capsys):
+    import main as cli
+    import pipeline.process
+
+    done = []
+
+    def process_session(path, stages, **kwargs):
+        if str(path).endswith("a"):
+            raise KeyError("a deliberate bug")
+        done.append(path)
+        return []
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    monkeypatch.setattr(pipeline.process, "process_session", process_session)
+    assert cli.main(["process", str(tmp_path / "a"), str(tmp_path / "b")]) == cli.EXIT_BAD_INPUT
+    assert done == [str(tmp_path / "b")]
+    err = capsys.readouterr().err
+    assert "unexpected error (KeyError: 'a deliberate bug')" in err and "Traceback" not in err
+    assert err.strip().endswith(f"1 of 2 sessions processed; not processed: {tmp_path / 'a'}")
