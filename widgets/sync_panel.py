@@ -223,11 +223,12 @@ def sync_status(result: SyncResult) -> tuple[dict[str, SyncStatus], SyncStatus]:
 
 
 def _camera_status(camera) -> SyncStatus:
-    """A camera's status: each estimate's offset (✓ trusted, ✗ not), then the note or reason."""
+    """A camera's status: the other estimates' offsets (✓ trusted, ✗ not; the one used is the
+    offset shown), then the note or reason."""
     shown = [
         f"{e.source} {e.offset_frames:+.2f} {'✓' if e.trusted else '✗'}"
         for e in camera.estimates
-        if e.offset_frames is not None
+        if e.offset_frames is not None and e.source != camera.method
     ]
     parts = [" · ".join(shown)] if shown else []
     if camera.method == "kept":

@@ -179,8 +179,7 @@ def test_sync_status_of_a_sync_result():
         "cam2": SyncStatus(
             0.9,
             "midi",
-            "audio -3.02 ✗ · midi -3.00 ✓ · keypoints +1.00 ✓ — outvoted: keypoints says +1.00 "
-            "frames",
+            "audio -3.02 ✗ · keypoints +1.00 ✓ — outvoted: keypoints says +1.00 frames",
         ),
     }
     # The MIDI row shows the share of its notes matched; the candidate confidence is a detail.
