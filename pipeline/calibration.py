@@ -65,6 +65,8 @@ _UNDISTORT_CRITERIA = (
 
 # Tolerance (relative to the largest intrinsic) for entries of K that must be 0 or 1.
 # What a calibration may hold (docs/reliability.md): finite values beyond these are refused.
+#: Cameras in one calibration (and one session).
+MAX_CAMERAS = 64
 #: Pixels a side of an image (an 8K frame is 7680).
 MAX_IMAGE_SIDE_PX = 65_536
 #: A focal length (px): a 16K-wide image behind a long telephoto lens stays below.
@@ -606,6 +608,9 @@ def load_calibration(
     metadata = document.get(_METADATA_KEY, {})
     if not isinstance(metadata, dict):
         raise InputError(path, f"'{_METADATA_KEY}' must be a table")
+    tables = len(document) - (_METADATA_KEY in document)
+    if tables > MAX_CAMERAS:
+        raise InputError(path, f"holds {tables:,} camera tables (at most {MAX_CAMERAS})")
     cameras = [
         _camera_from_table(key, value, path)
         for key, value in document.items()

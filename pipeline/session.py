@@ -22,6 +22,7 @@ from typing import Any
 
 from pipeline import json_limits
 from pipeline.atomic import atomic_write_text
+from pipeline.calibration import MAX_CAMERAS
 from pipeline.errors import InputError
 
 FORMAT = "furelise-session"
@@ -35,8 +36,6 @@ FPS_RANGE = (1.0, 1000.0)
 OFFSET_FRAMES_RANGE = (-1e6, 1e6)
 #: The MIDI offset (s): a day either way.
 MIDI_OFFSET_S_RANGE = (-86_400.0, 86_400.0)
-#: Cameras in one session.
-MAX_CAMERAS = 64
 
 _KNOWN_KEYS = (
     "format",

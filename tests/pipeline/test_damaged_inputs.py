@@ -216,3 +216,14 @@ def test_a_killed_writes_temporary_file_is_removed_by_the_next_write(tmp_path):
     assert running.exists()  # a write in progress (here: this process's own) is left alone
     assert other.exists()  # another file's temporaries wait for that file's next write
     assert (tmp_path / "session.json").read_text() == "{}"
+
+
+def test_a_calibration_of_more_cameras_than_a_session_holds_is_refused(tmp_path):
+    from pipeline.calibration import MAX_CAMERAS, load_calibration
+
+    table = calibration_text().split("\n", 2)[2]  # the values, without the table's header
+    text = "".join(f'[cam_{i}]\nname = "c{i}"\n{table}' for i in range(MAX_CAMERAS + 1))
+    path = tmp_path / "calibration.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(InputError, match=f"holds {MAX_CAMERAS + 1} camera tables"):
+        load_calibration(path)
