@@ -74,12 +74,13 @@ def _remove_orphans(folder: Path, prefix: str, suffix: str) -> None:
         return
     for path in candidates:
         pid = path.name[len(prefix) :].split(".", 1)[0]
-        if pid.isdigit() and path.name.endswith(suffix) and not _alive(int(pid)):
+        if pid.isdigit() and path.name.endswith(suffix) and not process_alive(int(pid)):
             with contextlib.suppress(OSError):
                 path.unlink()
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (``True`` when that cannot be told: its files stay)."""
     if pid == os.getpid():
         return True
     try:

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from pipeline.calibration import Calibration, Camera
 from pipeline.timeline import CameraKeypoints
 
-__all__ = ["KeypointOffset", "epipolar_error_px", "keypoint_offset", "keypoint_offsets"]
+__all__ = ["KeypointOffset", "keypoint_offset", "keypoint_offsets"]
 
 #: Detections below this confidence take no part.
 MIN_SCORE = 0.3
@@ -171,20 +171,6 @@ def keypoint_offset(
     far = np.abs(shifts - offset) > EXCLUSION_FRAMES
     second = float(coarse[far].min()) if far.any() else np.inf
     return KeypointOffset(offset, float(fine[i]), second, int(fine_counts[i]))
-
-
-def epipolar_error_px(
-    reference_xy: NDArray[np.float64],
-    other_xy: NDArray[np.float64],
-    reference: Camera,
-    other: Camera,
-    offset_frames: float,
-) -> float:
-    """Mean capped epipolar distance (px at 1920 width) at one offset (for tests and display)."""
-    lines = _epipolar_lines(reference_xy, _essential(reference, other))
-    scale = 1920.0 / other.size[0] * float(other.matrix[0, 0])
-    errors, _ = _errors(lines, other_xy, np.array([float(offset_frames)]), 1, scale)
-    return float(errors[0])
 
 
 def _normalized(keypoints: CameraKeypoints, camera: Camera) -> NDArray[np.float64]:

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from pipeline.atomic import atomic_path
+from pipeline.atomic import atomic_path, process_alive
 from pipeline.calibration import Calibration, Camera, save_calibration
 from pipeline.errors import InputError
 from pipeline.evaluation import held_keys
@@ -284,18 +284,8 @@ def _remove_orphans(out: Path) -> None:
     ours = re.compile(rf"^\.{re.escape(out.name)}\.(?:old|[a-z0-9_]{{8}})-(\d+)$")
     for path in out.parent.glob(f".{out.name}.*"):
         match = ours.match(path.name)
-        if match and path.is_dir() and not _alive(int(match.group(1))):
+        if match and path.is_dir() and not process_alive(int(match.group(1))):
             shutil.rmtree(path, ignore_errors=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True
-    return True
 
 
 # ----------------------------------------------------------------------------------------------
