@@ -12,7 +12,7 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 
 EXIT_OK = 0
 #: A bug: one line on stderr, the traceback in a log file.
@@ -58,17 +58,40 @@ def build_parser() -> argparse.ArgumentParser:
     )
     corpus.add_argument("out", help="folder to write the corpus to (new, empty, or a corpus)")
     corpus.add_argument("--midi", nargs="+", default=[], metavar="FILE", help="MIDI files to play")
-    corpus.add_argument("--exercises", action="store_true",
-                        help="generated scales, arpeggios, chords, octaves and Hanon-like patterns")
-    corpus.add_argument("--chorales", type=int, default=0, metavar="N",
-                        help="the first N Bach chorales of music21's corpus")
-    corpus.add_argument("--minutes", type=float, default=None, metavar="M",
-                        help="stop once M minutes of motion are planned (exercises: M or 60)")
+    corpus.add_argument(
+        "--exercises",
+        action="store_true",
+        help="generated scales, arpeggios, chords, octaves and Hanon-like patterns",
+    )
+    corpus.add_argument(
+        "--chorales",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the first N Bach chorales of music21's corpus",
+    )
+    corpus.add_argument(
+        "--minutes",
+        type=float,
+        default=None,
+        metavar="M",
+        help="stop once M minutes of motion are planned (exercises: M or 60)",
+    )
     corpus.add_argument("--seed", type=int, default=0)
-    corpus.add_argument("--hand-scales", type=_floats, default=(1.0,), metavar="S,S",
-                        help="hand sizes relative to an average adult's, each 0.85..1.15")
-    corpus.add_argument("--tempi", type=_floats, default=(1.0,), metavar="T,T",
-                        help="tempo factors (2 plays twice as fast)")
+    corpus.add_argument(
+        "--hand-scales",
+        type=_floats,
+        default=(1.0,),
+        metavar="S,S",
+        help="hand sizes relative to an average adult's, each 0.85..1.15",
+    )
+    corpus.add_argument(
+        "--tempi",
+        type=_floats,
+        default=(1.0,),
+        metavar="T,T",
+        help="tempo factors (2 plays twice as fast)",
+    )
     corpus.add_argument("--workers", type=int, default=2, help="processes solving poses")
     corpus.set_defaults(handler=_corpus)
 
@@ -87,10 +110,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     keypoints.add_argument("session")
     keypoints.add_argument("format", help="mediapipe, openpose, wholebody (vitpose), array (hamer)")
-    keypoints.add_argument("sources", nargs="+", metavar="CAMERA=PATH",
-                           help="each camera's file (an OpenPose camera: its folder)")
-    keypoints.add_argument("--swap-hands", action="store_true",
-                           help="the tool's left and right are the other way round")
+    keypoints.add_argument(
+        "sources",
+        nargs="+",
+        metavar="CAMERA=PATH",
+        help="each camera's file (an OpenPose camera: its folder)",
+    )
+    keypoints.add_argument(
+        "--swap-hands",
+        action="store_true",
+        help="the tool's left and right are the other way round",
+    )
     keypoints.set_defaults(handler=_import_keypoints)
 
     piece = commands.add_parser(
@@ -101,22 +131,35 @@ def build_parser() -> argparse.ArgumentParser:
     piece.set_defaults(handler=_import_piece)
 
     process = commands.add_parser("process", help="run pipeline stages headless")
-    process.add_argument("session", nargs="+",
-                         help="the session folder; several make a batch, which goes on past a "
-                              "session it cannot process and exits 2 at the end if there was one")
-    process.add_argument("--stages", default="sync,triangulate,filter,fit,ik",
-                         help="comma-separated stages to run, in pipeline order")
-    process.add_argument("--keep-sync", action="store_true",
-                         help="triangulate with the session's offsets even where sync could not "
-                              "trust them (otherwise process stops before triangulation)")
-    process.add_argument("--force", action="store_true",
-                         help="run the stages even when their results are up to date")
+    process.add_argument(
+        "session",
+        nargs="+",
+        help="the session folder; several make a batch, which goes on past a "
+        "session it cannot process and exits 2 at the end if there was one",
+    )
+    process.add_argument(
+        "--stages",
+        default="sync,triangulate,filter,fit,ik",
+        help="comma-separated stages to run, in pipeline order",
+    )
+    process.add_argument(
+        "--keep-sync",
+        action="store_true",
+        help="triangulate with the session's offsets even where sync could not "
+        "trust them (otherwise process stops before triangulation)",
+    )
+    process.add_argument(
+        "--force", action="store_true", help="run the stages even when their results are up to date"
+    )
     process.set_defaults(handler=_process)
 
     evaluate = commands.add_parser("evaluate", help="print the quality figures")
     evaluate.add_argument("session")
-    evaluate.add_argument("--json", action="store_true",
-                          help="one JSON object on stdout (without: a table for people)")
+    evaluate.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object on stdout (without: a table for people)",
+    )
     evaluate.set_defaults(handler=_evaluate)
     return parser
 
@@ -152,7 +195,7 @@ def _floats(text: str) -> tuple[float, ...]:
 
 
 def _corpus(args: argparse.Namespace) -> int:
-    from pipeline.progress import Progress
+    from pipeline.core.progress import Progress
     from pipeline.synthetic.corpus import (
         bach_chorales,
         exercise_scores,
@@ -168,16 +211,24 @@ def _corpus(args: argparse.Namespace) -> int:
     if args.chorales:
         sources += bach_chorales(args.chorales)
     report = write_corpus(
-        args.out, sources, seed=args.seed, hand_scales=args.hand_scales, tempi=args.tempi,
-        max_minutes=args.minutes, workers=args.workers,
+        args.out,
+        sources,
+        seed=args.seed,
+        hand_scales=args.hand_scales,
+        tempi=args.tempi,
+        max_minutes=args.minutes,
+        workers=args.workers,
         progress=Progress(_StderrProgress("corpus", step=0.02)),
     )
     for warning in report.warnings:
         print(f"main.py corpus: {warning}", file=sys.stderr)
     for piece in report.pieces:
         f1 = "n/a" if piece.f1 is None else f"{piece.f1:.3f}"
-        print(f"corpus: {piece.piece_id} {piece.name}: {piece.seconds:.0f} s, {piece.notes} notes, "
-              f"key-press F1 {f1}", file=sys.stderr)
+        print(
+            f"corpus: {piece.piece_id} {piece.name}: {piece.seconds:.0f} s, {piece.notes} notes, "
+            f"key-press F1 {f1}",
+            file=sys.stderr,
+        )
     print(
         f"main.py corpus: wrote {len(report.pieces)} pieces, {report.motion_s / 60:.1f} min of "
         f"motion in {report.wall_s / 60:.1f} min ({report.realtime_factor:.1f}x real time) to "
@@ -188,22 +239,26 @@ def _corpus(args: argparse.Namespace) -> int:
 
 
 def _detect(args: argparse.Namespace) -> int:
-    from pipeline.capture import load_capture
-    from pipeline.detect import run_detection
-    from pipeline.progress import Progress
+    from pipeline.core.progress import Progress
+    from pipeline.data.capture import load_capture
+    from pipeline.reconstruction.detect import run_detection
 
     capture = load_capture(args.session)
     cameras = None if args.cameras is None else [c.strip() for c in args.cameras.split(",")]
     arrays = run_detection(
-        capture, args.model, detector_path=args.detector, cameras=cameras, device=args.device,
+        capture,
+        args.model,
+        detector_path=args.detector,
+        cameras=cameras,
+        device=args.device,
         progress=Progress(_StderrProgress("detect")),
     )
     return _write_keypoints(capture, arrays, "detected")
 
 
 def _import_keypoints(args: argparse.Namespace) -> int:
-    from pipeline.capture import load_capture
-    from pipeline.keypoint_import import import_capture_keypoints
+    from pipeline.data.capture import load_capture
+    from pipeline.reconstruction.keypoint_import import import_capture_keypoints
 
     capture = load_capture(args.session)
     sources = {}
@@ -221,9 +276,9 @@ def _import_keypoints(args: argparse.Namespace) -> int:
 def _write_keypoints(capture, arrays, verb: str) -> int:
     """Merge ``arrays`` into the session's keypoints2d.npz (other cameras kept) and name it,
     holding the session's write lock (the session read again under it)."""
-    from pipeline.detect import merge_keypoints2d
-    from pipeline.session import load_session, save_session
-    from pipeline.session_lock import session_lock
+    from pipeline.data.session import load_session, save_session
+    from pipeline.data.session_lock import session_lock
+    from pipeline.reconstruction.detect import merge_keypoints2d
 
     holder = "main.py detect" if verb == "detected" else "main.py import-keypoints"
     with session_lock(capture.session.root, holder):
@@ -233,22 +288,26 @@ def _write_keypoints(capture, arrays, verb: str) -> int:
             session.keypoints2d = target.name
             save_session(session)
     frames = sum(len(arrays[camera][0]) for camera in arrays)
-    print(f"main.py: {verb} keypoints of {len(arrays)} cameras ({frames} frames) into {target}",
-          file=sys.stderr)
+    print(
+        f"main.py: {verb} keypoints of {len(arrays)} cameras ({frames} frames) into {target}",
+        file=sys.stderr,
+    )
     return EXIT_OK
 
 
 def _import_piece(args: argparse.Namespace) -> int:
-    from pipeline.piece_import import session_from_piece
+    from pipeline.synthetic.piece_import import session_from_piece
 
     folder = session_from_piece(args.piece, args.out)
-    print(f"main.py import-piece: wrote {folder}; open it with: python main.py open {folder}",
-          file=sys.stderr)
+    print(
+        f"main.py import-piece: wrote {folder}; open it with: python main.py open {folder}",
+        file=sys.stderr,
+    )
     return EXIT_OK
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from pipeline.progress import Progress
+    from pipeline.core.progress import Progress
     from pipeline.synthetic.demo import DemoOptions, write_demo_session
 
     options = DemoOptions(
@@ -301,7 +360,7 @@ class _StderrProgress:
 def _evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from pipeline.evaluation import evaluate_session, report_lines
+    from pipeline.reconstruction.evaluation import evaluate_session, report_lines
 
     report = evaluate_session(args.session)
     print(json.dumps(report, indent=2) if args.json else "\n".join(report_lines(report)))
@@ -309,8 +368,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _process(args: argparse.Namespace) -> int:
+    from pipeline.core.progress import Progress
     from pipeline.process import describe, parse_stages, process_session
-    from pipeline.progress import Progress
 
     stages = parse_stages(args.stages)
     batch = len(args.session) > 1
@@ -323,8 +382,14 @@ def _process(args: argparse.Namespace) -> int:
                 print(f"{name}: {line}", file=sys.stderr)
 
         try:
-            process_session(path, stages, force=args.force, keep_sync=args.keep_sync,
-                            progress=Progress(_StderrProgress(name, step=0.1)), report=report)
+            process_session(
+                path,
+                stages,
+                force=args.force,
+                keep_sync=args.keep_sync,
+                progress=Progress(_StderrProgress(name, step=0.1)),
+                report=report,
+            )
         except InputError as error:
             if not batch:
                 raise
@@ -341,8 +406,10 @@ def _process(args: argparse.Namespace) -> int:
     if batch:
         done = len(args.session) - len(failed)
         tail = f"; not processed: {', '.join(failed)}" if failed else ""
-        print(f"main.py process: {done} of {len(args.session)} sessions processed{tail}",
-              file=sys.stderr)
+        print(
+            f"main.py process: {done} of {len(args.session)} sessions processed{tail}",
+            file=sys.stderr,
+        )
     return EXIT_BAD_INPUT if failed else EXIT_OK
 
 
@@ -358,8 +425,10 @@ def _report_bug(command: str, error: BaseException) -> Path:
     text = " ".join(f"{type(error).__name__}: {error}".split())
     if len(text) > 200:
         text = text[:197] + "..."
-    print(f"main.py {command}: unexpected error ({text}); this is a bug: the details are in "
-          f"{log}", file=sys.stderr)
+    print(
+        f"main.py {command}: unexpected error ({text}); this is a bug: the details are in {log}",
+        file=sys.stderr,
+    )
     return log
 
 
@@ -371,11 +440,14 @@ def _crash_log(error: BaseException) -> Path:
     import time
     import traceback
 
-    state = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local",
-                                                             "state")
+    state = os.environ.get("XDG_STATE_HOME") or os.path.join(
+        os.path.expanduser("~"), ".local", "state"
+    )
     text = "".join(traceback.format_exception(error))
-    text = (f"main.py {' '.join(sys.argv[1:])}\nPython {platform.python_version()} on "
-            f"{platform.platform()}\n\n{text}")
+    text = (
+        f"main.py {' '.join(sys.argv[1:])}\nPython {platform.python_version()} on "
+        f"{platform.platform()}\n\n{text}"
+    )
     name = f"error-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}.log"
     for folder in (Path(state) / "furelise-studio" / "logs", Path(tempfile.gettempdir())):
         try:

@@ -6,9 +6,9 @@ import os
 import sys
 from pathlib import Path
 
-from pipeline.atomic import atomic_path
-from pipeline.capture import load_capture
-from pipeline.errors import InputError
+from pipeline.core.atomic import atomic_path
+from pipeline.core.errors import InputError
+from pipeline.data.capture import load_capture
 
 
 def run_application(session_path: str | None, *, screenshot: str | None = None) -> int:

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from PySide6.QtGui import QUndoCommand
 
-from pipeline.session import SyncOffsets
+from pipeline.data.session import SyncOffsets
 
 if TYPE_CHECKING:
     from app.document import DetectionKey, SessionDocument
@@ -127,9 +127,7 @@ class SetAnnotation(QUndoCommand):
 class RecoverEdits(QUndoCommand):
     """The edits found in an autosave file, taken up at once."""
 
-    def __init__(
-        self, document: SessionDocument, old: dict[str, Any], new: dict[str, Any]
-    ) -> None:
+    def __init__(self, document: SessionDocument, old: dict[str, Any], new: dict[str, Any]) -> None:
         super().__init__("Recover unsaved edits")
         self.document, self.old, self.new = document, old, new
 

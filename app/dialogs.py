@@ -250,7 +250,8 @@ class ImportKeypointsDialog(_FormDialog):
         for field in self.source_fields.values():
             field.folder = name == "openpose"
             field.file_filter = file_filter
-        # MediaPipe's classic Hands labels hands as in a mirror (see pipeline.keypoint_import).
+        # MediaPipe's classic Hands labels hands as in a mirror (see
+        # pipeline.reconstruction.keypoint_import).
         self.swap_box.setChecked(name == "mediapipe")
         self.swap_box.setToolTip(
             "MediaPipe Hands names the hands as if the image were mirrored: on ordinary footage "

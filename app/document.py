@@ -1,6 +1,7 @@
 """The session document: the open session as it is being edited, with undo, save and autosave.
 
-The document wraps the pipeline's :class:`~pipeline.capture.Capture` with what the user changes:
+The document wraps the pipeline's :class:`~pipeline.data.capture.Capture` with what the user
+changes:
 the sync offsets, per-detection overrides and annotations. Every change is a command on the
 document's :class:`QUndoStack` (see :mod:`app.commands`), so that undo and redo work everywhere,
 and the stack's clean state is the saved state.
@@ -31,12 +32,12 @@ from numpy.typing import NDArray
 from PySide6.QtCore import QObject, Signal
 from PySide6.QtGui import QUndoStack
 
-from pipeline import json_limits
-from pipeline.atomic import atomic_write_text
-from pipeline.capture import Capture, load_capture
-from pipeline.errors import InputError
-from pipeline.session import FILENAME, SyncOffsets, save_session, session_from_dict
-from pipeline.session_lock import SessionLock, SessionLocked
+from pipeline.core import json_limits
+from pipeline.core.atomic import atomic_write_text
+from pipeline.core.errors import InputError
+from pipeline.data.capture import Capture, load_capture
+from pipeline.data.session import FILENAME, SyncOffsets, save_session, session_from_dict
+from pipeline.data.session_lock import SessionLock, SessionLocked
 
 AUTOSAVE_NAME = f".{FILENAME}.autosave"
 OVERRIDES_KEY = "overrides"

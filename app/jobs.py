@@ -4,7 +4,7 @@ A job is a plain function ``work(*args, progress) -> result`` that computes (and
 the way the pipeline's stages do: everything computed first, then an atomic write). Its progress
 reports and its end come back to the GUI thread as Qt signals, so that only the GUI thread
 touches widgets. Cancelling asks the function to stop at its next progress report
-(:class:`pipeline.progress.Cancelled`), which the pipeline's stages honour before writing.
+(:class:`pipeline.core.progress.Cancelled`), which the pipeline's stages honour before writing.
 
 Two ways to run one:
 
@@ -29,8 +29,8 @@ from typing import Any
 
 from PySide6.QtCore import QObject, QTimer, Signal
 
-from pipeline.errors import InputError
-from pipeline.progress import Cancelled, Progress
+from pipeline.core.errors import InputError
+from pipeline.core.progress import Cancelled, Progress
 
 Work = Callable[[Progress], Any]
 
@@ -174,7 +174,9 @@ class WorkerProcess:
         context = multiprocessing.get_context("spawn")
         self.tasks, self.events, self.cancel = context.Queue(), context.Queue(), context.Event()
         self.process = context.Process(
-            target=_serve, args=(self.tasks, self.events, self.cancel), daemon=True,
+            target=_serve,
+            args=(self.tasks, self.events, self.cancel),
+            daemon=True,
             name="furelise-worker",
         )
         self.process.start()

@@ -40,8 +40,8 @@ from app.jobs import JobRunner
 from app.overlays import overlay_for, video_frame_of
 from app.pipeline_actions import STAGE_ACTIONS, ActionResult
 from app.session_data import SessionData
-from pipeline.capture import Capture
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
+from pipeline.data.capture import Capture
 from widgets.camera_view import CameraGrid
 from widgets.frame_source import FrameSource
 from widgets.playback import Playback
@@ -195,9 +195,7 @@ class MainWindow(QMainWindow):
         self.quit_action = self._action("&Quit", self.close, keys.Quit)
         self.sync_action = self._action("&Auto-sync", self.run_sync, "Ctrl+Shift+S")
         self.detect_action = self._action("&Detect Keypoints…", self.run_detect)
-        self.import_keypoints_action = self._action(
-            "Import &Keypoints…", self.run_import_keypoints
-        )
+        self.import_keypoints_action = self._action("Import &Keypoints…", self.run_import_keypoints)
         self.stage_actions = {
             name: self._action(f"&{name}", lambda s=stage: self.run_stage(s))
             for name, stage in STAGE_ACTIONS.items()
@@ -299,8 +297,10 @@ class MainWindow(QMainWindow):
     def _build_status_bar(self) -> None:
         bar = self.statusBar()
         self.stage_label = QLabel()
-        self.stage_label.setToolTip("Each stage's result: ✓ up to date, stale (its inputs "
-                                    "changed since it ran), – not run yet")
+        self.stage_label.setToolTip(
+            "Each stage's result: ✓ up to date, stale (its inputs "
+            "changed since it ran), – not run yet"
+        )
         self.progress_bar = QProgressBar(maximumWidth=220, visible=False)
         self.progress_bar.setRange(0, 1000)
         self.cancel_button = QPushButton("Cancel", visible=False)
@@ -662,8 +662,10 @@ class MainWindow(QMainWindow):
     def _triangulation_changed(self, frames) -> None:
         data = self.data
         result, detections = data.triangulation, data.detections
-        if result is not None and detections is not None and result.inliers.shape[1] == len(
-            detections.score[0]
+        if (
+            result is not None
+            and detections is not None
+            and result.inliers.shape[1] == len(detections.score[0])
         ):
             force_in, force_out = self.document.override_masks(detections.frame_count)
             self.ransac_inspector.set_data(
@@ -720,7 +722,7 @@ class MainWindow(QMainWindow):
             self.scene3d.set_hand_style(style)
 
     def _mark_ik_corrections(self) -> None:
-        from pipeline.results import result_path
+        from pipeline.data.results import result_path
 
         try:
             with np.load(result_path(self.document.root, "ik"), allow_pickle=False) as data:
@@ -735,7 +737,7 @@ class MainWindow(QMainWindow):
     def _update_fingering(self) -> None:
         if not hasattr(self.fingering_view, "set_fingering"):
             return
-        from pipeline.fingering_analysis import fingering_from_motion, fingering_statistics
+        from pipeline.reconstruction.fingering import fingering_from_motion, fingering_statistics
 
         self._fingering_timer.stop()
         if self.data is None:
@@ -946,7 +948,7 @@ class MainWindow(QMainWindow):
         )
 
     def _apply_detection(self, result: ActionResult) -> str:
-        from pipeline.session import load_session, save_session
+        from pipeline.data.session import load_session, save_session
 
         if self.document.session.keypoints2d is None:
             # Name the new file in session.json at once (and only that): the stages need it.
@@ -1005,7 +1007,7 @@ class MainWindow(QMainWindow):
 
     def import_piece(self, piece: str | None = None, out: str | None = None) -> bool:
         """Make a session of a dataset piece (motion.pkl + midi.mid) and open it."""
-        from pipeline.piece_import import session_from_piece
+        from pipeline.synthetic.piece_import import session_from_piece
 
         if piece is None:
             piece = QFileDialog.getExistingDirectory(
@@ -1028,20 +1030,29 @@ class MainWindow(QMainWindow):
 
     def export_pig(self, path: str | None = None) -> bool:
         if self.document is None or self.fingering is None:
-            QMessageBox.information(self, "Export fingering", "There is no motion to read the "
-                                    "fingering from yet: run the pipeline first.")
+            QMessageBox.information(
+                self,
+                "Export fingering",
+                "There is no motion to read the fingering from yet: run the pipeline first.",
+            )
             return False
         if path is None:
             path, _ = QFileDialog.getSaveFileName(
-                self, "Export the fingering", str(self.document.root / "fingering.txt"),
+                self,
+                "Export the fingering",
+                str(self.document.root / "fingering.txt"),
                 "PIG fingering files (*.txt)",
             )
         if not path:
             return False
-        from pipeline.pig import midi_key_signatures, write_pig
+        from pipeline.reconstruction.pig import midi_key_signatures, write_pig
 
-        write_pig(path, self.document.capture.performance.notes, self.fingering,
-                  key_signatures=midi_key_signatures(self.document.session.midi_path))
+        write_pig(
+            path,
+            self.document.capture.performance.notes,
+            self.fingering,
+            key_signatures=midi_key_signatures(self.document.session.midi_path),
+        )
         self.statusBar().showMessage(f"Exported the fingering to {path}", 8000)
         return True
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.calibration import Camera
-from pipeline.piano import GRAND, PianoGeometry
+from pipeline.core.piano import GRAND, PianoGeometry
+from pipeline.data.calibration import Camera
 
 MARGIN = 0.08
 """Extra width rendered on each side (share of the image) so distortion never samples outside."""

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pipeline.atomic import atomic_write_text
-from pipeline.capture import Capture
-from pipeline.errors import InputError
-from pipeline.progress import Progress
-from pipeline.session import SyncOffsets
+from pipeline.core.atomic import atomic_write_text
+from pipeline.core.errors import InputError
+from pipeline.core.progress import Progress
+from pipeline.data.capture import Capture
+from pipeline.data.session import SyncOffsets
 
 EVALUATION_FILE = "evaluation.json"
 
@@ -61,7 +61,7 @@ class ActionResult:
 
 def sync(capture: Capture, progress: Progress) -> ActionResult:
     """Auto-sync from the videos' audio; the offsets found come back to be applied."""
-    from pipeline.sync import sync_session, synced_offsets, write_sync_result
+    from pipeline.reconstruction.sync import sync_session, synced_offsets, write_sync_result
 
     session = capture.session
     if not any(session.video_path(camera) for camera in session.cameras):
@@ -80,8 +80,8 @@ def sync(capture: Capture, progress: Progress) -> ActionResult:
 
 def _record_sync(capture: Capture) -> None:
     """Record what the sync result was computed from (so that it shows as up to date)."""
+    from pipeline.data.results import write_record
     from pipeline.process import stage_inputs, stage_parameters
-    from pipeline.results import write_record
 
     inputs = stage_inputs(capture, "sync")
     write_record(capture.session.root, "sync", inputs, stage_parameters(capture, "sync"))
@@ -101,7 +101,7 @@ def stages(
     """Run pipeline stages on the document as edited (``force``: even when up to date;
     ``keep_sync``: triangulate even where an offset could not be trusted)."""
     from pipeline.process import describe, process_session
-    from pipeline.sync import UnsyncedError
+    from pipeline.reconstruction.sync import UnsyncedError
 
     try:
         outcomes = process_session(
@@ -126,7 +126,7 @@ def _refused(refused) -> ActionResult:
 
 def evaluate(capture: Capture, progress: Progress) -> ActionResult:
     """Every quality figure (the contract's ``evaluate --json``), kept in ``results/``."""
-    from pipeline.evaluation import evaluate_session
+    from pipeline.reconstruction.evaluation import evaluate_session
 
     progress(0.1, "scoring the results")
     report = evaluate_session(capture.session.root, capture=capture)
@@ -138,10 +138,15 @@ def evaluate(capture: Capture, progress: Progress) -> ActionResult:
 def run_all(capture: Capture, keep_sync: bool, progress: Progress) -> ActionResult:
     """Sync (when never synced and there are videos), every stage that is not up to date, and
     the evaluation, in one job (``keep_sync``: see :func:`stages`)."""
-    from pipeline.evaluation import evaluate_session
+    from pipeline.data.results import result_path
     from pipeline.process import describe, process_session
-    from pipeline.results import result_path
-    from pipeline.sync import UnsyncedError, sync_session, synced_offsets, write_sync_result
+    from pipeline.reconstruction.evaluation import evaluate_session
+    from pipeline.reconstruction.sync import (
+        UnsyncedError,
+        sync_session,
+        synced_offsets,
+        write_sync_result,
+    )
 
     session = capture.session
     lines: list[str] = []
@@ -166,8 +171,12 @@ def run_all(capture: Capture, keep_sync: bool, progress: Progress) -> ActionResu
         )
     except UnsyncedError as refused:
         result = _refused(refused)
-        return ActionResult(tuple(lines) + result.lines, offsets=offsets,
-                            results_changed=offsets is not None, unsynced=result.unsynced)
+        return ActionResult(
+            tuple(lines) + result.lines,
+            offsets=offsets,
+            results_changed=offsets is not None,
+            unsynced=result.unsynced,
+        )
     lines += describe(outcomes)
     report = evaluate_session(session.root, capture=capture)
     write_evaluation(session.root, report)
@@ -206,7 +215,7 @@ def detect(
 ) -> ActionResult:
     """Detect 2D hand keypoints in the videos of ``cameras`` (all: ``None``) with an ONNX model;
     the other cameras keep theirs."""
-    from pipeline.detect import merge_keypoints2d, run_detection
+    from pipeline.reconstruction.detect import merge_keypoints2d, run_detection
 
     arrays = run_detection(
         capture,
@@ -233,8 +242,8 @@ def import_keypoints(
 ) -> ActionResult:
     """Import the 2D keypoints another tool wrote, camera -> file in ``sources``; the other
     cameras keep theirs."""
-    from pipeline.detect import merge_keypoints2d
-    from pipeline.keypoint_import import import_capture_keypoints
+    from pipeline.reconstruction.detect import merge_keypoints2d
+    from pipeline.reconstruction.keypoint_import import import_capture_keypoints
 
     arrays = import_capture_keypoints(
         capture, sources, format, swap_handedness=swap_handedness, progress=progress

@@ -19,12 +19,12 @@ from PySide6.QtCore import QObject, Signal
 
 from app.document import SessionDocument
 from app.hand_meshes import FittedHandMeshes
-from pipeline.errors import InputError
-from pipeline.metrics import motion_pressed_keys
+from pipeline.core.errors import InputError
+from pipeline.core.metrics import motion_pressed_keys
+from pipeline.data.keypoints2d import Keypoints2D, load_keypoints2d
+from pipeline.data.results import STAGES, result_path
 from pipeline.process import stage_status
-from pipeline.results import STAGES, result_path
-from pipeline.timeline import Keypoints2D, load_keypoints2d
-from pipeline.triangulation import (
+from pipeline.reconstruction.triangulation import (
     DetectionOverrides,
     TimelineDetections,
     TriangulationResult,
@@ -171,8 +171,10 @@ class SessionData(QObject):
 
     def _overrides_changed(self, frames: list[int] | None) -> None:
         result, detections = self.triangulation, self.detections
-        if result is not None and detections is not None and len(result.xyz) == len(
-            detections.score[0]
+        if (
+            result is not None
+            and detections is not None
+            and len(result.xyz) == len(detections.score[0])
         ):
             frame_count = detections.frame_count
             everything = range(frame_count)
@@ -249,8 +251,9 @@ class SessionData(QObject):
         return statuses
 
     def sync_result(self):
-        """``results/sync.json`` as a :class:`~pipeline.sync.SyncResult`, or ``None``."""
-        from pipeline.sync import read_sync_result
+        """``results/sync.json`` as a :class:`~pipeline.reconstruction.sync.SyncResult`, or
+        ``None``."""
+        from pipeline.reconstruction.sync import read_sync_result
 
         if not result_path(self.document.root, "sync").is_file():
             return None

@@ -26,11 +26,11 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.filtering import run_filter
-from pipeline.fitting import FitOptions, run_fit
-from pipeline.hand_dofs import clamp_to_limits, dof_limits
-from pipeline.hand_model import HandModel
-from pipeline.metrics import mpjpe_mm
+from pipeline.core.hand_dofs import clamp_to_limits, dof_limits
+from pipeline.core.hand_model import HandModel
+from pipeline.core.metrics import mpjpe_mm
+from pipeline.reconstruction.filtering import run_filter
+from pipeline.reconstruction.fitting import FitOptions, run_fit
 
 FPS = 59.94
 

@@ -50,7 +50,7 @@ def run(argv: list[str], *, scrub: bool) -> None:
 
     from app import pipeline_actions
     from app.main_window import MainWindow
-    from pipeline.capture import load_capture
+    from pipeline.data.capture import load_capture
 
     with tempfile.TemporaryDirectory() as scratch:
         folder = _session(argv, Path(scratch))

@@ -25,7 +25,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.hand_model import HandModel
+from pipeline.core.hand_model import HandModel
 
 
 def _sync(device: torch.device) -> None:

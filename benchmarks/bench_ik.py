@@ -28,11 +28,11 @@ from scipy.ndimage import gaussian_filter1d
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.metrics import key_press_scores_during_notes, motion_pressed_keys, mpjpe_mm
-from pipeline.midi import piano_roll, read_midi
-from pipeline.midi_ik import fit_from_dofs, read_fit, run_ik
-from pipeline.results import result_path
-from pipeline.session import load_session
+from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys, mpjpe_mm
+from pipeline.core.midi import piano_roll, read_midi
+from pipeline.data.results import result_path
+from pipeline.data.session import load_session
+from pipeline.reconstruction.midi_ik import fit_from_dofs, read_fit, run_ik
 
 
 def perturbed_fit(session_root: Path, noise: float, seed: int, device: str) -> dict:

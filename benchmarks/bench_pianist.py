@@ -10,7 +10,7 @@ windows of 12 s, the retry rule) at every hand scale, and measured on:
 - the contract's key-press F1, precision and recall over the whole excerpt;
 - the lowest F1 over every window of ``--window-s`` seconds (step 1 s) with notes in it;
 - the missed notes and frames and the false presses grouped by cause
-  (:mod:`pipeline.pianist.diagnosis`).
+  (:mod:`pipeline.synthetic.pianist.diagnosis`).
 
 Pieces marked ``held_out`` are never used for tuning; the summary gives them apart.
 Takes about a minute per 30 s of music and hand scale on one core.
@@ -28,13 +28,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.dataset import FPS
-from pipeline.metrics import key_press_scores_during_notes, motion_pressed_keys
-from pipeline.midi import piano_roll
-from pipeline.pianist.diagnosis import diagnose
-from pipeline.piano import pitch_name
-from pipeline.pieces import load_piece
+from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
+from pipeline.core.midi import piano_roll
+from pipeline.core.piano import pitch_name
+from pipeline.data.dataset import FPS
+from pipeline.data.pieces import load_piece
 from pipeline.synthetic.corpus import Score, perform_score, score_from_midi
+from pipeline.synthetic.pianist.diagnosis import diagnose
 from pipeline.synthetic.repertoire import keyboard_pieces, stress_cases
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,17 +47,30 @@ def sources(seconds: float) -> list[tuple[str, str, Score, bool]]:
         out.append(("music21", piece.name, score, piece.held_out))
     elise = load_piece()
     cut = elise.notes.onset_s < seconds
-    out.append(("own", "Für Elise (score's hands)",
-                Score("Für Elise", "Beethoven", elise.notes[cut], hands=elise.hands[cut]), False))
-    out.append(("own", "Für Elise (pianist's hands)",
-                Score("Für Elise", "Beethoven", elise.notes[cut]), False))
+    out.append(
+        (
+            "own",
+            "Für Elise (score's hands)",
+            Score("Für Elise", "Beethoven", elise.notes[cut], hands=elise.hands[cut]),
+            False,
+        )
+    )
+    out.append(
+        (
+            "own",
+            "Für Elise (pianist's hands)",
+            Score("Für Elise", "Beethoven", elise.notes[cut]),
+            False,
+        )
+    )
     for path in sorted((ROOT / "resources" / "midi").glob("*.mid")):
         out.append(("own", path.name, score_from_midi(path, max_seconds=seconds), False))
     for case in stress_cases():
         cut = case.score.notes.onset_s < seconds
         notes, hands = case.score.notes[cut], case.score.hands[cut]
-        out.append(("stress", case.name, Score(case.name, "stress", notes, hands=hands),
-                    case.held_out))
+        out.append(
+            ("stress", case.name, Score(case.name, "stress", notes, hands=hands), case.held_out)
+        )
     return out
 
 
@@ -109,20 +122,31 @@ def main(argv: list[str] | None = None) -> int:
         for scale in scales:
             t0 = time.perf_counter()
             played = perform_score(score, hand_scale=scale, seed=args.seed)
-            report = diagnose(played.notes, played.plan.hands, played.plan.fingers,
-                              played.joints, hand_scale=scale)
+            report = diagnose(
+                played.notes,
+                played.plan.hands,
+                played.plan.fingers,
+                played.joints,
+                hand_scale=scale,
+            )
             held = piano_roll(played.notes, FPS, len(played.joints))
             worst = window_f1(played.joints, held, args.window_s)
             s = report.scores
             rows.append((kind, name, scale, held_out, s.f1, worst))
             mark = " (held out)" if held_out else ""
             took = time.perf_counter() - t0
-            print(f"{kind:8s} {name[:34]:34s}{mark} hand {scale:.1f}  notes {len(played.notes):4d}"
-                  f"  F1 {s.f1:.4f}  P {s.precision:.4f}  R {s.recall:.4f}"
-                  f"  worst {args.window_s:g}s window {worst:.4f}  [{took:.0f} s]", flush=True)
+            print(
+                f"{kind:8s} {name[:34]:34s}{mark} hand {scale:.1f}  notes {len(played.notes):4d}"
+                f"  F1 {s.f1:.4f}  P {s.precision:.4f}  R {s.recall:.4f}"
+                f"  worst {args.window_s:g}s window {worst:.4f}  [{took:.0f} s]",
+                flush=True,
+            )
             art = played.plan.articulation
-            print(f"         {report.summary()}; rolled {int(art.rolled.sum())}, released "
-                  f"{int(art.released.sum())}, unplayable {int((~art.played).sum())}", flush=True)
+            print(
+                f"         {report.summary()}; rolled {int(art.rolled.sum())}, released "
+                f"{int(art.released.sum())}, unplayable {int((~art.played).sum())}",
+                flush=True,
+            )
             for line in worst_notes(played, report, args.details):
                 print(f"           {line}")
     print(f"\n{len(rows)} performances in {time.perf_counter() - started:.0f} s")
@@ -132,9 +156,11 @@ def main(argv: list[str] | None = None) -> int:
             continue
         f1 = [r[4] for r in chosen]
         worst = [r[5] for r in chosen if r[5] is not None]
-        print(f"{label:9s} {len(chosen):3d} performances: F1 min {min(f1):.4f} median "
-              f"{statistics.median(f1):.4f}; worst {args.window_s:g} s window {min(worst):.4f}; "
-              f"below 0.97: {sum(v < 0.97 for v in f1)}")
+        print(
+            f"{label:9s} {len(chosen):3d} performances: F1 min {min(f1):.4f} median "
+            f"{statistics.median(f1):.4f}; worst {args.window_s:g} s window {min(worst):.4f}; "
+            f"below 0.97: {sum(v < 0.97 for v in f1)}"
+        )
     return 0
 
 

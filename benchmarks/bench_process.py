@@ -21,8 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.evaluation import evaluate_session
 from pipeline.process import process_session
+from pipeline.reconstruction.evaluation import evaluate_session
 from pipeline.synthetic.demo import DemoOptions, copy_unprocessed, write_demo_session
 
 PROCESS_TARGET_S = 90.0
@@ -88,8 +88,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as scratch:
         session = Path(scratch) / "demo"
         options = DemoOptions(noise_px=args.noise_px, outlier_rate=args.outlier_rate)
-        print(f"writing a 20 s demo session ({options.noise_px} px, {options.outlier_rate:.0%} "
-              "outliers)...", file=sys.stderr)
+        print(
+            f"writing a 20 s demo session ({options.noise_px} px, {options.outlier_rate:.0%} "
+            "outliers)...",
+            file=sys.stderr,
+        )
         write_demo_session(session, options)
         bench(session, noisy)
 

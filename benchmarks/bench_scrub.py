@@ -45,11 +45,11 @@ sys.path.insert(0, str(ROOT))
 from PySide6.QtCore import QElapsedTimer, QEventLoop, Qt, QTimer  # noqa: E402
 from PySide6.QtWidgets import QApplication  # noqa: E402
 
-from pipeline.capture import Capture, load_capture  # noqa: E402
-from pipeline.results import result_path  # noqa: E402
-from pipeline.timeline import load_keypoints2d  # noqa: E402
-from pipeline.triangulation import overrides_from_session  # noqa: E402
-from pipeline.video import VideoReader  # noqa: E402
+from pipeline.data.capture import Capture, load_capture  # noqa: E402
+from pipeline.data.keypoints2d import load_keypoints2d  # noqa: E402
+from pipeline.data.results import result_path  # noqa: E402
+from pipeline.data.video import VideoReader  # noqa: E402
+from pipeline.reconstruction.triangulation import overrides_from_session  # noqa: E402
 from widgets.camera_view import CameraGrid, DetectionOverlay, overlay_from_results  # noqa: E402
 from widgets.frame_source import (  # noqa: E402
     DEFAULT_PREFETCH_AROUND,

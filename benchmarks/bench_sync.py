@@ -6,7 +6,8 @@ Usage (from the repository root)::
     .venv/bin/python benchmarks/bench_sync.py --minutes M
 
 With a session (a demo session with video, ``python main.py demo OUT``) it runs
-:func:`pipeline.sync.sync_session` ``N`` times and prints the best runtime and, when the session
+:func:`pipeline.reconstruction.sync.sync_session` ``N`` times and prints the best runtime and, when
+the session
 has ``ground_truth/sync.json``, each camera's offset error (frames) and the MIDI offset's (ms).
 With ``--minutes`` it times the envelope, the cross-correlation and the MIDI match on a synthetic
 piano track of that length (no files), to show how the stage scales with a recording's length.
@@ -25,10 +26,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.capture import load_capture
-from pipeline.midi import Notes
-from pipeline.piano_sound import add_room, synthesize
-from pipeline.sync import (
+from pipeline.core.midi import Notes
+from pipeline.data.capture import load_capture
+from pipeline.reconstruction.sync import (
     detect_onsets,
     envelope_delay,
     estimate_pitches,
@@ -37,6 +37,7 @@ from pipeline.sync import (
     refine_onset_times,
     sync_session,
 )
+from pipeline.synthetic.piano_sound import add_room, synthesize
 
 
 def bench_session(folder: Path, repeat: int) -> None:

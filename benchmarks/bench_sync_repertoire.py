@@ -40,12 +40,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.capture import load_capture
-from pipeline.midi import write_midi
-from pipeline.piano_sound import add_room, reverberate, synthesize
-from pipeline.session import SyncOffsets
-from pipeline.sync import SyncInputs, session_keypoints, sync_recordings
+from pipeline.core.midi import write_midi
+from pipeline.data.capture import load_capture
+from pipeline.data.session import SyncOffsets
+from pipeline.reconstruction.sync import SyncInputs, session_keypoints, sync_recordings
 from pipeline.synthetic.demo import AUDIO_RATE, FPS, SPEED_OF_SOUND, DemoOptions, write_demo_session
+from pipeline.synthetic.piano_sound import add_room, reverberate, synthesize
 
 #: The demo's microphones hear the piano from the front of middle C (docs/synthetic.md).
 SOUND_SOURCE_M = np.array([0.0, 0.07, 0.0])
@@ -86,8 +86,7 @@ def write_session(folder: Path, score, seconds: float, seed: int, cameras: int) 
     midi = folder / "piece.mid"
     write_midi(midi, score.notes, sustain=list(score.sustain))
     session = folder / "session"
-    options = DemoOptions(piece=str(midi), seconds=seconds, seed=seed, cameras=cameras,
-                          video=False)
+    options = DemoOptions(piece=str(midi), seconds=seconds, seed=seed, cameras=cameras, video=False)
     write_demo_session(session, options)
     return session
 
@@ -97,11 +96,21 @@ def camera_audio(session: Path, room: str, seed: int) -> dict[str, tuple[np.ndar
     capture = load_capture(session)
     truth = json.loads((session / "ground_truth" / "sync.json").read_text(encoding="utf-8"))
     notes = capture.performance.notes.shifted(truth["midi_offset_s"])
-    sustain = [(p.onset_s + truth["midi_offset_s"], p.offset_s + truth["midi_offset_s"])
-               for p in capture.performance.sustain]
+    sustain = [
+        (p.onset_s + truth["midi_offset_s"], p.offset_s + truth["midi_offset_s"])
+        for p in capture.performance.sustain
+    ]
     frames = len(np.load(session / "ground_truth" / "joints3d.npz")["xyz"])
-    audio = synthesize(notes.onset_s, notes.offset_s, notes.pitch, notes.velocity,
-                       rate=AUDIO_RATE, duration_s=frames / FPS + 1.0, sustain=sustain, seed=seed)
+    audio = synthesize(
+        notes.onset_s,
+        notes.offset_s,
+        notes.pitch,
+        notes.velocity,
+        rate=AUDIO_RATE,
+        duration_s=frames / FPS + 1.0,
+        sustain=sustain,
+        seed=seed,
+    )
     rng = np.random.default_rng([seed, 0x5EED])
     out = {}
     for index, camera in enumerate(capture.calibration):
@@ -109,12 +118,21 @@ def camera_audio(session: Path, room: str, seed: int) -> dict[str, tuple[np.ndar
         distance = float(np.linalg.norm(camera.center - SOUND_SOURCE_M))
         heard = audio
         if room == "studio":
-            heard = reverberate(audio, AUDIO_RATE, t60_s=rng.uniform(0.4, 1.0),
-                                direct_to_reverberant_db=rng.uniform(-6, 3),
-                                lowpass_hz=rng.choice([None, 3000.0, 6000.0]),
-                                seed=seed * 31 + index)
-        track = add_room(heard, AUDIO_RATE, delay_s=offset / FPS + distance / SPEED_OF_SOUND,
-                         noise_db=-58.0, seed=seed + 1 + index)
+            heard = reverberate(
+                audio,
+                AUDIO_RATE,
+                t60_s=rng.uniform(0.4, 1.0),
+                direct_to_reverberant_db=rng.uniform(-6, 3),
+                lowpass_hz=rng.choice([None, 3000.0, 6000.0]),
+                seed=seed * 31 + index,
+            )
+        track = add_room(
+            heard,
+            AUDIO_RATE,
+            delay_s=offset / FPS + distance / SPEED_OF_SOUND,
+            noise_db=-58.0,
+            seed=seed + 1 + index,
+        )
         count = frames + int(np.ceil(offset))
         out[camera.name] = (track[: round(count / FPS * AUDIO_RATE)], AUDIO_RATE)
     return out
@@ -126,8 +144,9 @@ def run_case(session: Path, room: str, seed: int, tally: Tally) -> str:
     audio = camera_audio(session, room, seed)
     zero = SyncOffsets({name: 0.0 for name in capture.session.cameras}, 0.0)
     inputs = SyncInputs.of(capture, session_keypoints(capture))
-    inputs = SyncInputs(inputs.cameras, inputs.fps, inputs.calibration, inputs.notes, zero,
-                        inputs.keypoints)
+    inputs = SyncInputs(
+        inputs.cameras, inputs.fps, inputs.calibration, inputs.notes, zero, inputs.keypoints
+    )
     start = time.perf_counter()
     result = sync_recordings(inputs, audio)
     tally.seconds += time.perf_counter() - start

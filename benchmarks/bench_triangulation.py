@@ -28,12 +28,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.calibration import Calibration, save_calibration
-from pipeline.capture import load_capture
+from pipeline.data.calibration import Calibration, save_calibration
+from pipeline.data.capture import load_capture
+from pipeline.data.keypoints2d import keypoints_on_common_timeline, load_keypoints2d
+from pipeline.reconstruction.triangulation import triangulate
 from pipeline.synthetic.cameras import synthetic_calibration
 from pipeline.synthetic.detections import DetectorNoise, detect
-from pipeline.timeline import keypoints_on_common_timeline, load_keypoints2d
-from pipeline.triangulation import triangulate
 
 
 def demo_like_data(frames: int, seed: int = 0):

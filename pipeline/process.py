@@ -1,6 +1,6 @@
 """``main.py process``: the reconstruction stages in order, each skipped when it is up to date.
 
-Stages and what each reads and writes (files under ``results/``, see :mod:`pipeline.results`):
+Stages and what each reads and writes (files under ``results/``, see :mod:`pipeline.data.results`):
 
 =============  ==========================================  ================================
 stage          reads                                       writes
@@ -28,10 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.capture import Capture, load_capture
-from pipeline.errors import InputError
-from pipeline.progress import Progress, no_progress
-from pipeline.results import (
+from pipeline.core.errors import InputError
+from pipeline.core.progress import Progress, no_progress
+from pipeline.data.capture import Capture, load_capture
+from pipeline.data.results import (
     STAGES,
     file_fingerprint,
     is_stale,
@@ -39,7 +39,7 @@ from pipeline.results import (
     value_fingerprint,
     write_record,
 )
-from pipeline.session import save_session
+from pipeline.data.session import save_session
 
 
 @dataclass(frozen=True)
@@ -92,19 +92,20 @@ def process_session(
 
     ``capture``, when given, is the session as it is being edited (its offsets and overrides
     may differ from ``session.json``): the stages run on it instead of on the saved file.
-    Cancelling (through ``progress``) raises :class:`~pipeline.progress.Cancelled` between
+    Cancelling (through ``progress``) raises :class:`~pipeline.core.progress.Cancelled` between
     writes: the stages that finished keep their results, the one running writes nothing.
 
-    Triangulation is refused (:class:`~pipeline.sync.UnsyncedError`, one line per camera) while
+    Triangulation is refused (:class:`~pipeline.reconstruction.sync.UnsyncedError`, one line per
+    camera) while
     a camera's offset could not be trusted: the sync stage could not measure it, or, in a
     session without audio, the keypoints contradict it. ``keep_sync`` goes on with the
     session's offsets as they are.
 
-    The session's write lock (:func:`~pipeline.session_lock.session_lock`) is held throughout,
+    The session's write lock (:func:`~pipeline.data.session_lock.session_lock`) is held throughout,
     and the session is read under it, so a second writer waits for nothing stale; ``lock=False``
     when the caller holds it already (the app's open document).
     """
-    from pipeline.session_lock import session_lock
+    from pipeline.data.session_lock import session_lock
 
     if not lock:
         return _process_locked(path, stages, force, keep_sync, progress, report, capture)
@@ -137,7 +138,7 @@ def _process_locked(path, stages, force, keep_sync, progress, report, capture):
 def check_videos(capture: Capture) -> None:
     """Refuse, before any stage starts, a video that cannot be read or whose frame size is not
     its camera's in the calibration (its keypoints' pixels would not be the calibration's)."""
-    from pipeline.video import probe_video
+    from pipeline.data.video import probe_video
 
     session = capture.session
     for camera in capture.calibration:
@@ -202,15 +203,15 @@ def stage_inputs(capture: Capture, stage: str) -> dict[str, str]:
 def stage_parameters(capture: Capture, stage: str) -> dict[str, Any]:
     """The settings ``stage`` runs with by default (what its record holds)."""
     if stage == "sync":
-        from pipeline.sync import SyncOptions
+        from pipeline.reconstruction.sync import SyncOptions
 
         return SyncOptions().to_json_dict()
     if stage == "filter":
-        from pipeline.filtering import filter_parameters
+        from pipeline.reconstruction.filtering import filter_parameters
 
         return filter_parameters(capture.session.fps)
     if stage == "fit":
-        from pipeline.fitting import FitOptions
+        from pipeline.reconstruction.fitting import FitOptions
 
         return FitOptions().as_dict()
     if stage == "ik":
@@ -237,7 +238,7 @@ def stage_status(capture: Capture, stage: str) -> str:
 
 
 def _sync(context: _Context, progress: Progress) -> tuple[str, list[str]]:
-    from pipeline.sync import (
+    from pipeline.reconstruction.sync import (
         SyncOptions,
         sync_session,
         synced_offsets,
@@ -250,7 +251,8 @@ def _sync(context: _Context, progress: Progress) -> tuple[str, list[str]]:
         problems, notes = _kept_offsets_check(context.capture)
         context.sync_problems = problems
         return "kept", [
-            "no videos, so no audio to synchronise from: kept the session's offsets", *notes
+            "no videos, so no audio to synchronise from: kept the session's offsets",
+            *notes,
         ]
     inputs = stage_inputs(context.capture, "sync")
     options = SyncOptions()
@@ -275,7 +277,7 @@ def _has_videos(capture: Capture) -> bool:
 
 def _kept_offsets_check(capture: Capture) -> tuple[list[str], list[str]]:
     """Without audio, the session's offsets checked against its keypoints."""
-    from pipeline.sync import SyncInputs, check_kept_offsets, session_keypoints
+    from pipeline.reconstruction.sync import SyncInputs, check_kept_offsets, session_keypoints
 
     keypoints = session_keypoints(capture)
     if keypoints is None:
@@ -286,7 +288,7 @@ def _kept_offsets_check(capture: Capture) -> tuple[list[str], list[str]]:
 def _sync_problems(context: _Context) -> list[str]:
     """The unsynced cameras' lines: from the sync result, or from the keypoints' check of a
     session without videos (computed once per run)."""
-    from pipeline.sync import read_sync_result, unsynced_lines
+    from pipeline.reconstruction.sync import read_sync_result, unsynced_lines
 
     if context.sync_problems is None:
         capture = context.capture
@@ -305,7 +307,7 @@ def _sync_problems(context: _Context) -> list[str]:
 
 def _check_sync(context: _Context) -> None:
     """Refuse to triangulate on offsets that could not be trusted (unless ``keep_sync``)."""
-    from pipeline.sync import UnsyncedError
+    from pipeline.reconstruction.sync import UnsyncedError
 
     if context.keep_sync:
         return
@@ -338,7 +340,7 @@ def _sync_lines(result) -> list[str]:
 
 
 def _triangulate(context: _Context, progress: Progress) -> tuple[str, list[str]]:
-    from pipeline.triangulation import run_triangulation, write_keypoints3d
+    from pipeline.reconstruction.triangulation import run_triangulation, write_keypoints3d
 
     inputs = stage_inputs(context.capture, "triangulate")
     if _fresh(context, "triangulate", inputs, {}):
@@ -355,7 +357,7 @@ def _triangulate(context: _Context, progress: Progress) -> tuple[str, list[str]]
 
 def _load_keypoints(capture: Capture):
     """The session's ``keypoints2d.npz``, checked against its cameras (``InputError`` if not)."""
-    from pipeline.timeline import load_keypoints2d
+    from pipeline.data.keypoints2d import load_keypoints2d
 
     session = capture.session
     if session.keypoints2d_path is None:
@@ -395,7 +397,7 @@ def _triangulation_lines(result) -> list[str]:
 
 
 def _filter(context: _Context, progress: Progress) -> tuple[str, list[str]]:
-    from pipeline.filtering import run_filter, write_filtered
+    from pipeline.reconstruction.filtering import run_filter, write_filtered
 
     _need(context, "triangulate")
     inputs = stage_inputs(context.capture, "filter")
@@ -412,7 +414,7 @@ def _filter(context: _Context, progress: Progress) -> tuple[str, list[str]]:
 
 
 def _fit(context: _Context, progress: Progress) -> tuple[str, list[str]]:
-    from pipeline.fitting import run_fit, write_fit
+    from pipeline.reconstruction.fitting import run_fit, write_fit
 
     _need(context, "filter")
     inputs = stage_inputs(context.capture, "fit")
@@ -426,7 +428,7 @@ def _fit(context: _Context, progress: Progress) -> tuple[str, list[str]]:
 
 
 def _ik(context: _Context, progress: Progress) -> tuple[str, list[str]]:
-    from pipeline.midi_ik import read_fit, run_ik, write_ik
+    from pipeline.reconstruction.midi_ik import read_fit, run_ik, write_ik
 
     session = context.capture.session
     _need(context, "fit")

@@ -24,7 +24,7 @@ def main(session: str, out_dir: str) -> None:
     from PySide6.QtWidgets import QApplication
 
     from app.main_window import MainWindow
-    from pipeline.capture import load_capture
+    from pipeline.data.capture import load_capture
     from pipeline.synthetic.demo import copy_unprocessed
 
     out = Path(out_dir)
@@ -61,8 +61,10 @@ def main(session: str, out_dir: str) -> None:
             window.jobs.finished.disconnect()
             window.jobs.finished.connect(window._job_finished)
             name, status, message = done[0]
-            print(f"{name}: {status} in {time.perf_counter() - start:.1f} s: {message}",
-                  file=sys.stderr)
+            print(
+                f"{name}: {status} in {time.perf_counter() - start:.1f} s: {message}",
+                file=sys.stderr,
+            )
             return status
 
         print("1. open the session (offsets at zero, nothing computed)", file=sys.stderr)
@@ -92,9 +94,11 @@ def main(session: str, out_dir: str) -> None:
         detection = inspector.model.detection(index.row())
         camera = window.document.cameras[detection.camera]
         inspector.goTo.emit(detection.frame, camera, detection.hand, detection.joint)
-        print(f"   worst: {camera} frame {detection.frame} hand {detection.hand} joint "
-              f"{detection.joint}, {detection.error_px:.0f} px, score {detection.score:.2f}",
-              file=sys.stderr)
+        print(
+            f"   worst: {camera} frame {detection.frame} hand {detection.hand} joint "
+            f"{detection.joint}, {detection.error_px:.0f} px, score {detection.score:.2f}",
+            file=sys.stderr,
+        )
         shot("4_rejection")
         print("5. force it in (undoable): its frame is triangulated again", file=sys.stderr)
         window.camera_grid.overrideRequested.emit(camera, detection.hand, detection.joint, "in")

@@ -16,8 +16,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.capture import load_capture  # noqa: E402
-from pipeline.video import VideoReader  # noqa: E402
+from pipeline.data.capture import load_capture  # noqa: E402
+from pipeline.data.video import VideoReader  # noqa: E402
 
 
 def main(session_path: str, png: str) -> None:
@@ -34,14 +34,25 @@ def main(session_path: str, png: str) -> None:
                 index = int(moment * (video.frame_count - 1))
                 image = np.ascontiguousarray(video.frame(index)[..., ::-1])
             xy = keypoints[f"{camera}/xy"][index].reshape(-1, 2)
-            bad = (outliers[camera][index].reshape(-1) if outliers is not None
-                   else np.zeros(len(xy), bool))
+            bad = (
+                outliers[camera][index].reshape(-1)
+                if outliers is not None
+                else np.zeros(len(xy), bool)
+            )
             for point, planted in zip(xy, bad, strict=True):
                 if np.all(np.isfinite(point)):
                     colour = (0, 0, 255) if planted else (0, 220, 0)
                     cv2.circle(image, (int(point[0]), int(point[1])), 2, colour, -1)
-            cv2.putText(image, f"{camera}  frame {index}", (8, 20), cv2.FONT_HERSHEY_SIMPLEX,
-                        0.5, (255, 255, 255), 1, cv2.LINE_AA)
+            cv2.putText(
+                image,
+                f"{camera}  frame {index}",
+                (8, 20),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                (255, 255, 255),
+                1,
+                cv2.LINE_AA,
+            )
             tiles.append(image)
         rows.append(np.concatenate(tiles, axis=1))
     sheet = np.concatenate(rows, axis=0)

@@ -8,10 +8,16 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.calibration import Calibration, Camera, intrinsic_matrix, look_at, save_calibration
-from pipeline.midi import Notes, write_midi
-from pipeline.piano_sound import add_room
-from pipeline.video import VideoWriter, probe_video
+from pipeline.core.midi import Notes, write_midi
+from pipeline.data.calibration import (
+    Calibration,
+    Camera,
+    intrinsic_matrix,
+    look_at,
+    save_calibration,
+)
+from pipeline.data.video import VideoWriter, probe_video
+from pipeline.synthetic.piano_sound import add_room
 
 RATE = 48000
 
@@ -32,8 +38,13 @@ def write_minimal_session(folder: Path, cameras=("cam0", "cam1", "cam2"), **extr
     """A session with a real calibration and a four-note MIDI file; returns the folder."""
     folder.mkdir(parents=True, exist_ok=True)
     data = {
-        "format": "furelise-session", "version": 1, "fps": 59.94, "cameras": list(cameras),
-        "videos": {}, "midi": "performance.mid", "calibration": "calibration.toml",
+        "format": "furelise-session",
+        "version": 1,
+        "fps": 59.94,
+        "cameras": list(cameras),
+        "videos": {},
+        "midi": "performance.mid",
+        "calibration": "calibration.toml",
         "sync": {"camera_offsets": {cameras[0]: 0.0}, "midi_offset_s": 0.0},
     }
     data.update(extra)

@@ -7,9 +7,9 @@ import shutil
 
 import numpy as np
 
-from pipeline.calibration import load_calibration, save_calibration
-from pipeline.results import result_path
-from pipeline.video import VideoReader, VideoWriter
+from pipeline.data.calibration import load_calibration, save_calibration
+from pipeline.data.results import result_path
+from pipeline.data.video import VideoReader, VideoWriter
 from tests.test_cli import assert_one_line_error, run_main
 
 

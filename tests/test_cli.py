@@ -87,16 +87,20 @@ def test_open_refuses_a_calibration_without_the_sessions_cameras(tmp_path):
     folder = write_minimal_session(tmp_path / "s", cameras=("cam0", "cam1"))
     data = (folder / "session.json").read_text().replace('"cam1"]', '"cam1", "cam7"]')
     (folder / "session.json").write_text(data)
-    assert_one_line_error(run_main("open", str(folder), "--screenshot", str(tmp_path / "x.png")),
-                          "calibration.toml", "no camera named 'cam7'")
+    assert_one_line_error(
+        run_main("open", str(folder), "--screenshot", str(tmp_path / "x.png")),
+        "calibration.toml",
+        "no camera named 'cam7'",
+    )
 
 
 def test_open_refuses_a_truncated_midi_file(tmp_path):
     folder = write_minimal_session(tmp_path / "s")
     midi = folder / "performance.mid"
     midi.write_bytes(midi.read_bytes()[:30])
-    assert_one_line_error(run_main("open", str(folder), "--screenshot", str(tmp_path / "x.png")),
-                          "performance.mid")
+    assert_one_line_error(
+        run_main("open", str(folder), "--screenshot", str(tmp_path / "x.png")), "performance.mid"
+    )
 
 
 def test_corpus_without_sources_is_one_line(tmp_path):
@@ -121,8 +125,8 @@ def test_corpus_bad_hand_scales_are_a_usage_error(tmp_path):
 
 
 def test_corpus_writes_the_dataset_layout_from_a_midi_file(tmp_path):
-    from pipeline.dataset import read_dataset
-    from pipeline.midi import Notes, write_midi
+    from pipeline.core.midi import Notes, write_midi
+    from pipeline.data.dataset import read_dataset
 
     midi = tmp_path / "tiny.mid"
     write_midi(midi, Notes([0.0, 0.4, 0.8], [0.35, 0.75, 1.2], [60, 64, 67], 80))
@@ -162,7 +166,11 @@ def test_a_reader_that_goes_away_ends_the_output_quietly(processed_synthetic_ses
     reader.wait()
     result = subprocess.run(
         [sys.executable, "main.py", "evaluate", str(folder), "--json"],
-        cwd=ROOT, stdout=reader.stdin, stderr=subprocess.PIPE, text=True, timeout=120,
+        cwd=ROOT,
+        stdout=reader.stdin,
+        stderr=subprocess.PIPE,
+        text=True,
+        timeout=120,
     )
     reader.stdin.close()
     assert "Traceback" not in result.stderr and "BrokenPipe" not in result.stderr

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pipeline.calibration import load_calibration
-from pipeline.capture import load_capture
-from pipeline.midi import Notes, read_midi, write_midi
-from pipeline.video import VideoReader
+from pipeline.core.midi import Notes, read_midi, write_midi
+from pipeline.data.calibration import load_calibration
+from pipeline.data.capture import load_capture
+from pipeline.data.video import VideoReader
 from tests.test_cli import assert_one_line_error, run_main
 
 
@@ -128,8 +128,11 @@ def test_a_bad_piece_is_refused_in_one_line(tmp_path, content, fragment):
 def test_a_recording_with_silence_and_the_pedal_down_before_its_first_note(tmp_path):
     # 12.6 s of silence; the pedal goes down 1.5 s before the first note.
     piece = tmp_path / "folk.mid"
-    write_midi(piece, Notes([12.6, 12.9, 13.2], [12.85, 13.15, 13.6], [67, 69, 71], 70),
-               sustain=[(11.1, 13.4)])
+    write_midi(
+        piece,
+        Notes([12.6, 12.9, 13.2], [12.85, 13.15, 13.6], [67, 69, 71], 70),
+        sustain=[(11.1, 13.4)],
+    )
     out = tmp_path / "out"
     result = run_main("demo", str(out), "--no-video", "--piece", str(piece), "--seconds", "2")
     assert result.returncode == 0, result.stderr
@@ -173,10 +176,10 @@ def _write_random_piece(path, piece) -> tuple[Notes, float]:
 def test_any_piece_and_window_is_cut_and_planned_cleanly(tmp_path, piece, midi_offset_s):
     # Everything the demo does before solving poses, on many random pieces: cut the window
     # (notes and pedals), plan, write the performance's MIDI on its own clock.
-    from pipeline.errors import InputError
-    from pipeline.midi import clip_pedals
-    from pipeline.pianist.performer import plan_performance
+    from pipeline.core.errors import InputError
+    from pipeline.core.midi import clip_pedals
     from pipeline.synthetic.demo import FPS, DemoOptions, _performance
+    from pipeline.synthetic.pianist.performer import plan_performance
 
     path = tmp_path / "random.mid"
     notes, seconds = _write_random_piece(path, piece)
@@ -228,7 +231,7 @@ def test_bad_options_are_refused_in_one_line(tmp_path, flag):
 
 
 def test_the_reported_f1_is_the_one_evaluate_finds(tmp_path):
-    from pipeline.evaluation import evaluate_session
+    from pipeline.reconstruction.evaluation import evaluate_session
     from pipeline.synthetic.demo import DemoOptions, write_demo_session
 
     report = write_demo_session(tmp_path / "s", DemoOptions(seconds=3.0, video=False, seed=0))
@@ -238,7 +241,7 @@ def test_the_reported_f1_is_the_one_evaluate_finds(tmp_path):
 def test_an_unprocessed_copy_is_the_session_as_the_demo_wrote_it(
     small_video_session, keypoint_session, tmp_path
 ):
-    from pipeline.session import load_session
+    from pipeline.data.session import load_session
     from pipeline.synthetic.demo import copy_unprocessed
 
     (tmp_path / "synced").mkdir()

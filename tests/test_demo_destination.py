@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 from pipeline.synthetic.demo import MARKER, DemoOptions, write_demo_session
 from tests.test_cli import assert_one_line_error, run_main
 

@@ -64,7 +64,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from pipeline.hand_template import JOINT_NAMES_21
+from pipeline.core.hand_template import JOINT_NAMES_21
 from widgets import palette
 from widgets.frame_source import FrameSource
 

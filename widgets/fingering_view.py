@@ -10,9 +10,9 @@ scrolls to keep it in sight. Hovering over a note shows its pitch, time, hand, f
 confidence; clicking one emits :attr:`FingeringView.noteClicked`. The wheel scrolls in time,
 Ctrl+wheel zooms.
 
-The view takes plain models (:class:`~pipeline.midi.Notes`, a
-:class:`~pipeline.fingering_analysis.NoteFingering` and its
-:class:`~pipeline.fingering_analysis.FingeringStatistics`) and never computes them: the
+The view takes plain models (:class:`~pipeline.core.midi.Notes`, a
+:class:`~pipeline.reconstruction.fingering.NoteFingering` and its
+:class:`~pipeline.reconstruction.fingering.FingeringStatistics`) and never computes them: the
 application runs the analysis and shows the file dialog for the export.
 """
 
@@ -49,13 +49,13 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from pipeline.fingering_analysis import (
+from pipeline.core.midi import Notes
+from pipeline.reconstruction.fingering import (
     FINGER_NAMES,
     FingeringStatistics,
     HandStatistics,
     NoteFingering,
 )
-from pipeline.midi import Notes
 from widgets.palette import FINGER_COLORS
 
 __all__ = ["FINGER_COLORS", "UNKNOWN_COLOR", "FingeringView", "RollCanvas"]

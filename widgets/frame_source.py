@@ -1,7 +1,7 @@
 """Video frames for the camera views, decoded off the GUI thread.
 
 :class:`FrameSource` serves the frames of several cameras' videos to the GUI. Each camera has
-one worker thread with its own :class:`~pipeline.video.VideoReader`; the GUI thread asks with
+one worker thread with its own :class:`~pipeline.data.video.VideoReader`; the GUI thread asks with
 :meth:`FrameSource.request` and receives :attr:`FrameSource.frameReady` on the GUI thread.
 
 Behaviour, and why:
@@ -44,7 +44,7 @@ import numpy as np
 from PySide6.QtCore import QObject, Signal, Slot
 from PySide6.QtGui import QImage
 
-from pipeline.video import VideoReader
+from pipeline.data.video import VideoReader
 
 __all__ = [
     "DEFAULT_CACHE_FRAMES",
@@ -68,7 +68,8 @@ _JOIN_TIMEOUT_S = 5.0
 
 
 class FrameReader(Protocol):
-    """What the source needs of a video reader (:class:`~pipeline.video.VideoReader` is one)."""
+    """What the source needs of a video reader (:class:`~pipeline.data.video.VideoReader` is
+    one)."""
 
     def __len__(self) -> int: ...
 
@@ -336,7 +337,7 @@ class FrameSource(QObject):
         :meth:`prefetch` after the request replaces the prefetched part.
     reader_factory
         Opens a video: ``reader_factory(path)`` returns a reader with ``len()``, ``frame(i) ->
-        (H, W, 3) uint8 RGB`` and ``close()``. :class:`~pipeline.video.VideoReader` by default;
+        (H, W, 3) uint8 RGB`` and ``close()``. :class:`~pipeline.data.video.VideoReader` by default;
         it is called on the camera's worker thread and may raise (reported through
         :attr:`failed`).
     parent

@@ -10,7 +10,7 @@ import numpy as np
 import pyvista as pv
 from numpy.typing import NDArray
 
-from pipeline.piano import GRAND, PianoGeometry
+from pipeline.core.piano import GRAND, PianoGeometry
 
 WHITE_KEY_RGB = (0.93, 0.91, 0.86)
 BLACK_KEY_RGB = (0.05, 0.05, 0.06)

@@ -49,7 +49,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from pipeline.hand_template import DIGIT_NAMES, JOINT_NAMES_21
+from pipeline.core.hand_template import DIGIT_NAMES, JOINT_NAMES_21
 from widgets.plots import HeatMap
 
 __all__ = [

@@ -14,11 +14,11 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from pipeline.capture import Capture
+from pipeline.data.capture import Capture
 
 
 class SessionSummary(QWidget):
-    """Shows a :class:`~pipeline.capture.Capture`; call :meth:`set_capture` to change it."""
+    """Shows a :class:`~pipeline.data.capture.Capture`; call :meth:`set_capture` to change it."""
 
     CAMERA_COLUMNS = ("Camera", "Image size", "Video", "Offset (frames)")
 

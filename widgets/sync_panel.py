@@ -51,9 +51,9 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from pipeline.midi import Notes
-from pipeline.session import SyncOffsets
-from pipeline.sync import SyncResult
+from pipeline.core.midi import Notes
+from pipeline.data.session import SyncOffsets
+from pipeline.reconstruction.sync import SyncResult
 from widgets.timeline import (
     BACKGROUND,
     ENVELOPE,

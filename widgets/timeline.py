@@ -45,8 +45,8 @@ from PySide6.QtGui import (
 )
 from PySide6.QtWidgets import QScrollBar, QWidget
 
-from pipeline.midi import Notes
-from pipeline.piano import is_black_pitch, pitch_name
+from pipeline.core.midi import Notes
+from pipeline.core.piano import is_black_pitch, pitch_name
 from widgets import palette
 
 __all__ = [

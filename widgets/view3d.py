@@ -17,7 +17,7 @@ Layers
   finger's colour (:data:`FINGER_RGB`), fading out towards the window's ends.
 - Camera frusta: a small pyramid per calibrated camera, with its name.
 
-World frame = piano frame (see :mod:`pipeline.piano`): x along the keyboard, y from the keys'
+World frame = piano frame (see :mod:`pipeline.core.piano`): x along the keyboard, y from the keys'
 front edge to the back, z up, metres.
 """
 
@@ -37,9 +37,9 @@ from pyvistaqt import QtInteractor
 from vtkmodules.vtkFiltersCore import vtkTubeFilter
 from vtkmodules.vtkRenderingCore import vtkGlyph3DMapper
 
-from pipeline.calibration import Calibration, Camera
-from pipeline.metrics import FINGERTIP_JOINTS, motion_pressed_keys
-from pipeline.piano import GRAND, KEY_COUNT, PianoGeometry
+from pipeline.core.metrics import FINGERTIP_JOINTS, motion_pressed_keys
+from pipeline.core.piano import GRAND, KEY_COUNT, PianoGeometry
+from pipeline.data.calibration import Calibration, Camera
 from widgets.palette import FINGER_COLORS, HAND_COLORS, hex_to_rgb
 from widgets.piano_scene import CASE_RGB, SKIN_LOOK, KeyboardMesh, case_mesh, hand_mesh
 
@@ -790,7 +790,7 @@ class Scene3D(QWidget):
             joint order; NaN where missing. ``None`` removes the hands.
         pressed
             (F, 88) bool keys drawn pressed (green, down). By default the keys the motion's
-            fingertips press (:func:`pipeline.metrics.motion_pressed_keys`).
+            fingertips press (:func:`pipeline.core.metrics.motion_pressed_keys`).
         fps
             Frames per second of the motion (for the time read-out).
         depression

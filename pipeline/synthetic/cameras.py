@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.calibration import Calibration, Camera, intrinsic_matrix, look_at
+from pipeline.data.calibration import Calibration, Camera, intrinsic_matrix, look_at
 
 # Directions from the playing area to the cameras of the five-camera rig, in the piano frame
 # (x along the keys, y from the keys' front edge toward the fallboard, z up).

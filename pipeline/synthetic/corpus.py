@@ -3,8 +3,9 @@
 Sources are :class:`Score` objects: MIDI files (:func:`score_from_midi`), generated exercises
 (:func:`exercise_scores`, see :mod:`pipeline.synthetic.exercises`) and Bach chorales from
 music21's corpus (:func:`bach_chorales`). :func:`write_corpus` performs each of them once per
-tempo factor and hand scale with the virtual pianist (:mod:`pipeline.pianist`) and writes one
-piece folder each (:func:`pipeline.dataset.write_piece`) plus ``metadata.json``, so that the
+tempo factor and hand scale with the virtual pianist (:mod:`pipeline.synthetic.pianist`) and writes
+one
+piece folder each (:func:`pipeline.data.dataset.write_piece`) plus ``metadata.json``, so that the
 dataset reader reads the corpus like the published data.
 
 How a piece is made:
@@ -13,11 +14,11 @@ How a piece is made:
    humanized (onsets jitter by 6 ms, notes end a little early, velocities vary); notes of one key
    that overlap are resolved the way a piano resolves them (a re-strike ends the sounding note).
 2. The first note is moved to :data:`LEAD_IN_S`; the motion runs to :data:`TAIL_S` after the last
-   note, at :data:`~pipeline.dataset.FPS`; frame 0 is MIDI time 0. Every onset and offset is
+   note, at :data:`~pipeline.data.dataset.FPS`; frame 0 is MIDI time 0. Every onset and offset is
    kept :data:`FRAME_MARGIN_S` from the frame times (:func:`_clear_of_frames`).
-3. Hands (from the score, or :func:`~pipeline.pianist.hands.split_hands`), fingering and
+3. Hands (from the score, or :func:`~pipeline.synthetic.pianist.hands.split_hands`), fingering and
    fingertip targets are planned over the whole piece, exactly as
-   :func:`~pipeline.pianist.performer.perform` does.
+   :func:`~pipeline.synthetic.pianist.performer.perform` does.
 4. The poses are solved in windows of about ``CorpusSolver.window_s`` seconds that overlap by
    ``overlap_s`` (the solver's memory and time grow with its frame count, and one line search
    over a whole piece serves its hardest frames worst); the windows' DoFs are cross-faded in the
@@ -52,7 +53,14 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from pipeline.dataset import (
+from pipeline.core.errors import InputError
+from pipeline.core.hand_dofs import clamp_to_limits, dofs_to_rotations
+from pipeline.core.hand_model import HandModel
+from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
+from pipeline.core.midi import Notes, Pedal, cut_window, piano_roll, read_midi, write_midi
+from pipeline.core.progress import Progress, no_progress
+from pipeline.core.rotations import matrix_to_axis_angle
+from pipeline.data.dataset import (
     FPS,
     METADATA_FILE,
     STUDIO_KEY,
@@ -61,16 +69,9 @@ from pipeline.dataset import (
     write_metadata,
     write_piece,
 )
-from pipeline.errors import InputError
-from pipeline.hand_dofs import clamp_to_limits, dofs_to_rotations
-from pipeline.hand_model import HandModel
-from pipeline.metrics import key_press_scores_during_notes, motion_pressed_keys
-from pipeline.midi import Notes, Pedal, cut_window, piano_roll, read_midi, write_midi
-from pipeline.pianist.performer import Plan, plan_performance
-from pipeline.pianist.pose_solver import SIDES, SolverWeights, solve_poses
-from pipeline.progress import Progress, no_progress
-from pipeline.rotations import matrix_to_axis_angle
 from pipeline.synthetic.exercises import Exercise, exercise_program
+from pipeline.synthetic.pianist.performer import Plan, plan_performance
+from pipeline.synthetic.pianist.pose_solver import SIDES, SolverWeights, solve_poses
 
 __all__ = [
     "CORPUS_SOLVER",
@@ -829,8 +830,12 @@ def perform_score(
         for start, end in windows:
             part = slice(start, end)
             window = _Window(
-                plan.tips[part], plan.weights[part], plan.pressing[part], plan.centre[part],
-                job.betas, held[part],
+                plan.tips[part],
+                plan.weights[part],
+                plan.pressing[part],
+                plan.centre[part],
+                job.betas,
+                held[part],
             )
             parts.append(_solve_window(window, solver, device).dofs)
         dofs = _blend(parts, windows, job.frames)

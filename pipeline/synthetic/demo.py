@@ -31,23 +31,23 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from pipeline.atomic import atomic_path, process_alive
-from pipeline.calibration import Calibration, Camera, save_calibration
-from pipeline.errors import InputError
-from pipeline.evaluation import held_keys
-from pipeline.hand_model import FINGERTIPS, HandModel
-from pipeline.metrics import key_press_scores_during_notes, motion_pressed_keys
-from pipeline.midi import Notes, clip_pedals, cut_window, read_midi, write_midi
-from pipeline.pianist.performer import Performance3D, perform
-from pipeline.pianist.pose_solver import SIDES
-from pipeline.piano import GRAND, KEY_COUNT, key_under_point, press_depth
-from pipeline.piano_sound import add_room, synthesize
-from pipeline.pieces import load_piece
-from pipeline.progress import Progress, no_progress
-from pipeline.session import FORMAT, VERSION, SyncOffsets, load_session, save_session
+from pipeline.core.atomic import atomic_path, process_alive
+from pipeline.core.errors import InputError
+from pipeline.core.hand_model import FINGERTIPS, HandModel
+from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
+from pipeline.core.midi import Notes, clip_pedals, cut_window, read_midi, write_midi
+from pipeline.core.piano import GRAND, KEY_COUNT, key_under_point, press_depth
+from pipeline.core.progress import Progress, no_progress
+from pipeline.data.calibration import Calibration, Camera, save_calibration
+from pipeline.data.pieces import load_piece
+from pipeline.data.session import FORMAT, VERSION, SyncOffsets, load_session, save_session
+from pipeline.data.video import VideoWriter
+from pipeline.reconstruction.evaluation import held_keys
 from pipeline.synthetic.cameras import synthetic_calibration
 from pipeline.synthetic.detections import DetectorNoise, detect, joints_at_video_frames
-from pipeline.video import VideoWriter
+from pipeline.synthetic.pianist.performer import Performance3D, perform
+from pipeline.synthetic.pianist.pose_solver import SIDES
+from pipeline.synthetic.piano_sound import add_room, synthesize
 
 FPS = 59.94
 LEAD_IN_S = 1.0
@@ -151,8 +151,9 @@ def write_demo_session(
     offsets = _camera_offsets(calibration.names, rng)
     midi_offset_s = float(rng.uniform(0.25, 0.75))
     _remove_orphans(out)
-    temporary = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=f"-{os.getpid()}",
-                                      dir=out.parent))
+    temporary = Path(
+        tempfile.mkdtemp(prefix=f".{out.name}.", suffix=f"-{os.getpid()}", dir=out.parent)
+    )
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(temporary, 0o777 & ~umask)  # mkdtemp makes it private
@@ -202,18 +203,23 @@ def _check_destination(out: Path) -> None:
     written = _marked_files(out)
     if written is None:
         raise InputError(
-            out, "exists and is not empty, and demo did not write it (demo replaces only a "
-                 "session of its own): choose a new or empty folder"
+            out,
+            "exists and is not empty, and demo did not write it (demo replaces only a "
+            "session of its own): choose a new or empty folder",
         )
-    foreign = [name for name, stamp in _files(out).items()
-               if name not in _IGNORED and written.get(name) != stamp]
+    foreign = [
+        name
+        for name, stamp in _files(out).items()
+        if name not in _IGNORED and written.get(name) != stamp
+    ]
     if foreign:
         shown = ", ".join(sorted(foreign)[:3]) + (", ..." if len(foreign) > 3 else "")
         raise InputError(
-            out, f"holds {len(foreign)} file(s) demo did not write or that changed since "
-                 f"({shown}): remove them, or choose a new or empty folder"
+            out,
+            f"holds {len(foreign)} file(s) demo did not write or that changed since "
+            f"({shown}): remove them, or choose a new or empty folder",
         )
-    from pipeline.session_lock import lock_holder
+    from pipeline.data.session_lock import lock_holder
 
     holder = lock_holder(out)
     if holder is not None:
@@ -621,4 +627,3 @@ def copy_unprocessed(session: str | os.PathLike[str], out: str | os.PathLike[str
         copied.sync = SyncOffsets(dict.fromkeys(copied.cameras, 0.0), 0.0)
         save_session(copied)
     return out
-

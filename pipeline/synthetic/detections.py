@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.calibration import Camera
+from pipeline.data.calibration import Camera
 
 # Bones of the MediaPipe hand (parent, child), with a capsule radius in metres.
 BONES = np.array(

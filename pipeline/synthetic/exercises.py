@@ -21,8 +21,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.midi import Notes
-from pipeline.pieces import parse_pitch
+from pipeline.core.midi import Notes
+from pipeline.data.pieces import parse_pitch
 
 __all__ = [
     "KINDS",

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.errors import InputError
-from pipeline.midi import Notes
-from pipeline.pieces import parse_pitch
+from pipeline.core.errors import InputError
+from pipeline.core.midi import Notes
+from pipeline.data.pieces import parse_pitch
 from pipeline.synthetic.corpus import Score
 
 LEFT, RIGHT = 0, 1
@@ -43,24 +43,40 @@ KEYBOARD_PIECES: tuple[KeyboardPiece, ...] = (
     KeyboardPiece("joplin/maple_leaf_rag", "Maple Leaf Rag", "Scott Joplin", 84),
     KeyboardPiece("schumann_clara/polonaise_op1n1", "Polonaise op. 1 no. 1", "Clara Schumann", 96),
     KeyboardPiece("schumann_clara/polonaise_op1n2", "Polonaise op. 1 no. 2", "Clara Schumann", 96),
-    KeyboardPiece("schumann_clara/polonaise_op1n3", "Polonaise op. 1 no. 3", "Clara Schumann", 96,
-                  held_out=True),
+    KeyboardPiece(
+        "schumann_clara/polonaise_op1n3",
+        "Polonaise op. 1 no. 3",
+        "Clara Schumann",
+        96,
+        held_out=True,
+    ),
     KeyboardPiece("schumann_clara/polonaise_op1n4", "Polonaise op. 1 no. 4", "Clara Schumann", 96),
-    KeyboardPiece("schumann_clara/opus17/movement3", "Trio op. 17, III (piano)", "Clara Schumann",
-                  72),
-    KeyboardPiece("schoenberg/opus19/movement2", "Six Little Pieces op. 19, II",
-                  "Arnold Schoenberg", 60),
-    KeyboardPiece("schoenberg/opus19/movement6", "Six Little Pieces op. 19, VI",
-                  "Arnold Schoenberg", 50, held_out=True),
-    KeyboardPiece("chopin/mazurka06-2", "Mazurka op. 6 no. 2", "Frédéric Chopin", 132,
-                  held_out=True),
+    KeyboardPiece(
+        "schumann_clara/opus17/movement3", "Trio op. 17, III (piano)", "Clara Schumann", 72
+    ),
+    KeyboardPiece(
+        "schoenberg/opus19/movement2", "Six Little Pieces op. 19, II", "Arnold Schoenberg", 60
+    ),
+    KeyboardPiece(
+        "schoenberg/opus19/movement6",
+        "Six Little Pieces op. 19, VI",
+        "Arnold Schoenberg",
+        50,
+        held_out=True,
+    ),
+    KeyboardPiece(
+        "chopin/mazurka06-2", "Mazurka op. 6 no. 2", "Frédéric Chopin", 132, held_out=True
+    ),
     KeyboardPiece("cpebach/h186", "Sonata H. 186", "C. P. E. Bach", 100, held_out=True),
-    KeyboardPiece("beach/prayer_of_a_tired_child", "A Prayer of a Tired Child (piano)",
-                  "Amy Beach", 66),
-    KeyboardPiece("schubert/Lindenbaum", "Der Lindenbaum (piano)", "Franz Schubert", 84,
-                  held_out=True),
-    KeyboardPiece("schumann_robert/dichterliebe_no2", "Dichterliebe no. 2 (piano)",
-                  "Robert Schumann", 66),
+    KeyboardPiece(
+        "beach/prayer_of_a_tired_child", "A Prayer of a Tired Child (piano)", "Amy Beach", 66
+    ),
+    KeyboardPiece(
+        "schubert/Lindenbaum", "Der Lindenbaum (piano)", "Franz Schubert", 84, held_out=True
+    ),
+    KeyboardPiece(
+        "schumann_robert/dichterliebe_no2", "Dichterliebe no. 2 (piano)", "Robert Schumann", 66
+    ),
     KeyboardPiece("liliuokalani/aloha_oe", "Aloha ʻOe (piano)", "Liliʻuokalani", 80),
 )
 """The keyboard music of music21's corpus (its other pieces are chorales, quartets, songs
@@ -171,8 +187,12 @@ def stride_bass(bars: int = 6, tempo_bpm: float = 100) -> Score:
 def wide_arpeggios(bars: int = 6, tempo_bpm: float = 72) -> Score:
     """Left-hand arpeggios over two octaves in sixteenths (a nocturne's accompaniment), a melody
     above in the right hand."""
-    figures = (("C2", "G2", "E3", "C4"), ("A1", "E2", "C3", "A3"), ("F1", "C2", "A2", "F3"),
-               ("G1", "D2", "B2", "G3"))
+    figures = (
+        ("C2", "G2", "E3", "C4"),
+        ("A1", "E2", "C3", "A3"),
+        ("F1", "C2", "A2", "F3"),
+        ("G1", "D2", "B2", "G3"),
+    )
     rows = []
     for bar in range(bars):
         up = figures[bar % 4]
@@ -195,8 +215,9 @@ def two_octave_leaps(bars: int = 6, tempo_bpm: float = 112) -> Score:
                 rows.append((t, 0.4, "C2", LEFT))
             else:
                 rows.append((t, 0.4, "C6", RIGHT))
-                rows += _chord(t, 0.4, "C3 E3 G3", LEFT) if bar % 2 else _chord(
-                    t, 0.4, "G1 D2", LEFT)
+                rows += (
+                    _chord(t, 0.4, "C3 E3 G3", LEFT) if bar % 2 else _chord(t, 0.4, "G1 D2", LEFT)
+                )
     return _score(f"two-octave leaps, {tempo_bpm:g} bpm", rows, 60.0 / tempo_bpm)
 
 
@@ -255,10 +276,34 @@ def hand_over_hand(bars: int = 4, tempo_bpm: float = 76) -> Score:
     """A C major arpeggio over four octaves in sixteenths, three notes a hand, the left hand
     passing over the right on the way up, the right over the left on the way down."""
     rows = []
-    up = [("C2", LEFT), ("E2", LEFT), ("G2", LEFT), ("C3", RIGHT), ("E3", RIGHT), ("G3", RIGHT),
-          ("C4", LEFT), ("E4", LEFT), ("G4", LEFT), ("C5", RIGHT), ("E5", RIGHT), ("G5", RIGHT)]
-    down = [("C6", RIGHT), ("G5", RIGHT), ("E5", RIGHT), ("C5", LEFT), ("G4", LEFT), ("E4", LEFT),
-            ("C4", RIGHT), ("G3", RIGHT), ("E3", RIGHT), ("C3", LEFT), ("G2", LEFT), ("E2", LEFT)]
+    up = [
+        ("C2", LEFT),
+        ("E2", LEFT),
+        ("G2", LEFT),
+        ("C3", RIGHT),
+        ("E3", RIGHT),
+        ("G3", RIGHT),
+        ("C4", LEFT),
+        ("E4", LEFT),
+        ("G4", LEFT),
+        ("C5", RIGHT),
+        ("E5", RIGHT),
+        ("G5", RIGHT),
+    ]
+    down = [
+        ("C6", RIGHT),
+        ("G5", RIGHT),
+        ("E5", RIGHT),
+        ("C5", LEFT),
+        ("G4", LEFT),
+        ("E4", LEFT),
+        ("C4", RIGHT),
+        ("G3", RIGHT),
+        ("E3", RIGHT),
+        ("C3", LEFT),
+        ("G2", LEFT),
+        ("E2", LEFT),
+    ]
     sequence = (up + down) * bars
     for k, (pitch, hand) in enumerate(sequence):
         rows.append((k / 4, 0.25, pitch, hand))

@@ -12,8 +12,8 @@ pytest.importorskip("pytestqt")
 
 from app.document import SessionDocument, autosave_path, recovery_available
 from app.jobs import JobRunner
-from pipeline.errors import InputError
-from pipeline.session import SyncOffsets, load_session
+from pipeline.core.errors import InputError
+from pipeline.data.session import SyncOffsets, load_session
 from tests.sessions import write_minimal_session
 
 CAMERAS = ("cam0", "cam1", "cam2")
@@ -251,4 +251,3 @@ def test_one_job_at_a_time(qtbot):
         runner.run("Other", lambda progress: None)
     with qtbot.waitSignal(runner.finished, timeout=5000):
         release.set()
-

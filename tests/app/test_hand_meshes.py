@@ -7,8 +7,8 @@ import pytest
 
 from app import hand_meshes
 from app.hand_meshes import FittedHandMeshes
-from pipeline.hand_model import HandModel
-from pipeline.results import result_path
+from pipeline.core.hand_model import HandModel
+from pipeline.data.results import result_path
 
 TIPS = [4, 8, 12, 16, 20]
 

@@ -15,9 +15,9 @@ from PySide6.QtWidgets import QMessageBox
 
 from app.document import autosave_path
 from app.main_window import MainWindow
-from pipeline.capture import load_capture
-from pipeline.errors import InputError
-from pipeline.results import result_path
+from pipeline.core.errors import InputError
+from pipeline.data.capture import load_capture
+from pipeline.data.results import result_path
 from tests.sessions import write_minimal_session
 from tests.test_cli import run_main
 from widgets.session_summary import SessionSummary
@@ -272,9 +272,7 @@ def test_recovery_after_a_crash(qtbot, settings, no_dialogs, monkeypatch, proces
     assert autosave_path(processed_copy).exists()
     crashed.document.release_lock()  # as the OS does for a process that dies
     crashed.document = None  # it dies here: no save, no clean-up
-    monkeypatch.setattr(
-        QMessageBox, "question", lambda *args, **kw: QMessageBox.StandardButton.Yes
-    )
+    monkeypatch.setattr(QMessageBox, "question", lambda *args, **kw: QMessageBox.StandardButton.Yes)
     window = MainWindow(load_capture(processed_copy), settings=settings)
     qtbot.addWidget(window)
     assert window.document.offsets.camera_offsets["cam1"] == 2.25
@@ -390,7 +388,7 @@ def test_each_job_action_can_be_cancelled(window_on, qtbot, processed_copy, name
 def test_auto_sync_and_detect_can_be_cancelled(
     window_on, qtbot, small_video_session, tmp_path, monkeypatch
 ):
-    from tests.pipeline.test_detect import frame_model
+    from tests.pipeline.reconstruction.test_detect import frame_model
 
     folder = tmp_path / "video"
     shutil.copytree(small_video_session, folder)
@@ -430,7 +428,7 @@ def test_the_detect_action_runs_a_model_on_the_videos(
 ):
     import json
 
-    from tests.pipeline.test_detect import frame_model
+    from tests.pipeline.reconstruction.test_detect import frame_model
 
     folder = tmp_path / "video"
     shutil.copytree(small_video_session, folder)
@@ -454,7 +452,7 @@ def test_the_detect_action_runs_a_model_on_the_videos(
 def test_detecting_in_some_cameras_keeps_the_others(
     window_on, qtbot, small_video_session, tmp_path, monkeypatch
 ):
-    from tests.pipeline.test_detect import frame_model
+    from tests.pipeline.reconstruction.test_detect import frame_model
 
     folder = tmp_path / "video"
     shutil.copytree(small_video_session, folder)
@@ -560,7 +558,7 @@ def test_a_failing_job_is_one_line(window_on, qtbot, processed_copy, no_dialogs)
 
 
 def test_export_pig_writes_the_fingering(window_on, processed_copy, tmp_path):
-    from pipeline.pig import read_pig
+    from pipeline.reconstruction.pig import read_pig
 
     window = window_on(processed_copy)
     target = tmp_path / "fingering.txt"
@@ -571,7 +569,7 @@ def test_export_pig_writes_the_fingering(window_on, processed_copy, tmp_path):
 
 
 def test_the_fingering_follows_the_midi_offset(window_on, qtbot, processed_copy):
-    from pipeline.fingering_analysis import fingering_from_motion
+    from pipeline.reconstruction.fingering import fingering_from_motion
 
     window = window_on(processed_copy)
     document, view = window.document, window.fingering_view
@@ -638,7 +636,7 @@ def test_an_empty_window_says_how_to_start(qtbot, settings):
 
 
 def test_a_session_another_writer_holds_opens_read_only(window_on, qtbot, processed_copy):
-    from tests.pipeline.test_session_lock import hold_in_another_process
+    from tests.pipeline.data.test_session_lock import hold_in_another_process
 
     child = hold_in_another_process(processed_copy)
     try:
@@ -646,8 +644,12 @@ def test_a_session_another_writer_holds_opens_read_only(window_on, qtbot, proces
         assert window.document.read_only
         assert "[read-only]" in window.windowTitle()
         assert "a test writer" in window.statusBar().currentMessage()
-        for action in (window.save_action, window.run_all_action, window.sync_action,
-                       *window.stage_actions.values()):
+        for action in (
+            window.save_action,
+            window.run_all_action,
+            window.sync_action,
+            *window.stage_actions.values(),
+        ):
             assert not action.isEnabled()
         assert window.play_action.isEnabled()  # viewing goes on
         with pytest.raises(InputError, match="read-only"):

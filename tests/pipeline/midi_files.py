@@ -1,6 +1,7 @@
 """Standard MIDI Files built byte by byte, for tests that need what no writer produces.
 
-Independent of mido and of :mod:`pipeline.midi`, so that the reader is checked against the format
+Independent of mido and of :mod:`pipeline.core.midi`, so that the reader is checked against the
+format
 itself: running status, SMPTE division, foreign chunks, cut and corrupt files.
 """
 

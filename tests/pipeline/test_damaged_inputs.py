@@ -11,10 +11,10 @@ import zipfile
 import numpy as np
 import pytest
 
-from pipeline.errors import InputError
-from pipeline.npz_io import read_npz
+from pipeline.core.errors import InputError
+from pipeline.core.npz_io import read_npz
+from pipeline.data.results import result_path
 from pipeline.process import process_session
-from pipeline.results import result_path
 from tests.test_cli import assert_one_line_error, run_main
 
 
@@ -39,10 +39,18 @@ def test_read_npz_refuses_damage_before_it_allocates(tmp_path):
         "text.npz": "is not an .npz file",
     }
     (tmp_path / "truncated.npz").write_bytes(good.read_bytes()[:200])
-    npz_with_member(tmp_path / "huge.npz", "xyz",
-                    {"descr": "<f8", "fortran_order": False, "shape": (10**11,)}, b"\0" * 64)
-    npz_with_member(tmp_path / "short.npz", "xyz",
-                    {"descr": "<f8", "fortran_order": False, "shape": (1000,)}, b"\0" * 64)
+    npz_with_member(
+        tmp_path / "huge.npz",
+        "xyz",
+        {"descr": "<f8", "fortran_order": False, "shape": (10**11,)},
+        b"\0" * 64,
+    )
+    npz_with_member(
+        tmp_path / "short.npz",
+        "xyz",
+        {"descr": "<f8", "fortran_order": False, "shape": (1000,)},
+        b"\0" * 64,
+    )
     np.savez(tmp_path / "objects.npz", xyz=np.array([{"a": 1}], dtype=object))
     (tmp_path / "text.npz").write_text("hello")
     for name, problem in cases.items():
@@ -88,8 +96,10 @@ def test_a_damaged_result_read_by_a_later_stage_alone_is_one_line(processed):
         (lambda g: (g / "sync.json").write_text("[" * 100_000), "cannot be read as JSON"),
         (lambda g: np.savez(g / "joints3d.npz", xyz=np.zeros((4, 21, 3))), "'xyz' must be a"),
         (lambda g: np.savez(g / "joints3d.npz", xyz=np.array([None])), "holds Python objects"),
-        (lambda g: np.savez(g / "outliers.npz", cam0=np.zeros((1, 2, 21), bool)),
-         "has no array for camera"),
+        (
+            lambda g: np.savez(g / "outliers.npz", cam0=np.zeros((1, 2, 21), bool)),
+            "has no array for camera",
+        ),
     ],
 )
 def test_evaluate_checks_its_inputs(processed, damage, fragment):
@@ -108,8 +118,11 @@ def test_evaluate_refuses_a_result_without_inliers(processed):
 def test_keypoints_without_frames_are_refused(processed):
     path = processed / "keypoints2d.npz"
     cameras = json.loads((processed / "session.json").read_text())["cameras"]
-    np.savez(path, **{f"{c}/xy": np.zeros((0, 2, 21, 2), np.float32) for c in cameras},
-             **{f"{c}/score": np.zeros((0, 2, 21), np.float32) for c in cameras})
+    np.savez(
+        path,
+        **{f"{c}/xy": np.zeros((0, 2, 21, 2), np.float32) for c in cameras},
+        **{f"{c}/score": np.zeros((0, 2, 21), np.float32) for c in cameras},
+    )
     assert_one_line_error(run_main("process", str(processed), "--force"), "has no frames")
     assert_one_line_error(run_main("evaluate", str(processed)), "holds no frames")
 
@@ -140,13 +153,15 @@ def calibration_text(**changes) -> str:
         ({"rotation": "[" * 20_000 + "]" * 20_000}, "not valid TOML"),
         ({"translation": "[1e300, 0.0, 0.0]"}, "translation is 1e+300 from the origin"),
         ({"size": "[640000, 360]"}, "beyond 65536 px a side"),
-        ({"matrix": "[[1e12, 0.0, 320.0], [0.0, 1e12, 180.0], [0.0, 0.0, 1.0]]"},
-         "focal length of 1e+12 px"),
+        (
+            {"matrix": "[[1e12, 0.0, 320.0], [0.0, 1e12, 180.0], [0.0, 0.0, 1.0]]"},
+            "focal length of 1e+12 px",
+        ),
         ({"rotation": "[1e6, 0.0, 0.0]"}, "not a Rodrigues vector"),
     ],
 )
 def test_a_calibration_beyond_reason_is_one_line(tmp_path, changes, problem):
-    from pipeline.calibration import load_calibration
+    from pipeline.data.calibration import load_calibration
 
     path = tmp_path / "calibration.toml"
     path.write_text(calibration_text(**changes), encoding="utf-8")
@@ -156,7 +171,7 @@ def test_a_calibration_beyond_reason_is_one_line(tmp_path, changes, problem):
 
 
 def test_the_unchanged_calibration_loads(tmp_path):
-    from pipeline.calibration import load_calibration
+    from pipeline.data.calibration import load_calibration
 
     path = tmp_path / "calibration.toml"
     path.write_text(calibration_text(), encoding="utf-8")
@@ -171,7 +186,7 @@ def test_the_unchanged_calibration_loads(tmp_path):
     ],
 )
 def test_detector_json_beyond_reason_is_one_line(tmp_path, text, problem):
-    from pipeline.keypoint_import import import_keypoints
+    from pipeline.reconstruction.keypoint_import import import_keypoints
 
     path = tmp_path / "mp.json"
     path.write_text(text, encoding="utf-8")
@@ -186,7 +201,7 @@ def test_detector_json_beyond_reason_is_one_line(tmp_path, text, problem):
 def test_a_folder_that_cannot_be_written_is_one_line(tmp_path, monkeypatch):
     import tempfile
 
-    from pipeline.atomic import atomic_write_text
+    from pipeline.core.atomic import atomic_write_text
 
     def refuse(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
@@ -202,7 +217,7 @@ def test_a_killed_writes_temporary_file_is_removed_by_the_next_write(tmp_path):
     import subprocess
     import sys
 
-    from pipeline.atomic import TEMPORARY_MARK, atomic_write_text
+    from pipeline.core.atomic import TEMPORARY_MARK, atomic_write_text
 
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
     gone.wait()  # its process id is free now (and not reused within this test, in practice)
@@ -219,7 +234,7 @@ def test_a_killed_writes_temporary_file_is_removed_by_the_next_write(tmp_path):
 
 
 def test_a_calibration_of_more_cameras_than_a_session_holds_is_refused(tmp_path):
-    from pipeline.calibration import MAX_CAMERAS, load_calibration
+    from pipeline.data.calibration import MAX_CAMERAS, load_calibration
 
     table = calibration_text().split("\n", 2)[2]  # the values, without the table's header
     text = "".join(f'[cam_{i}]\nname = "c{i}"\n{table}' for i in range(MAX_CAMERAS + 1))

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from pipeline.npz_io import read_npz
+from pipeline.core.npz_io import read_npz
 from pipeline.process import process_session
 from tests.test_cli import ROOT
 
@@ -37,9 +37,7 @@ def session(small_synthetic_session, tmp_path):
     return folder
 
 
-def test_a_crash_at_each_write_leaves_old_or_new_files_and_the_rerun_succeeds(
-    session, monkeypatch
-):
+def test_a_crash_at_each_write_leaves_old_or_new_files_and_the_rerun_succeeds(session, monkeypatch):
     real_replace = os.replace
     writes = 0
 
@@ -53,6 +51,7 @@ def test_a_crash_at_each_write_leaves_old_or_new_files_and_the_rerun_succeeds(
             if writes == k:
                 raise Crash(target)
             return real_replace(source, target)
+
         return replace
 
     monkeypatch.setattr(os, "replace", crashing_at(0))  # counts, never crashes

@@ -2,7 +2,7 @@
 
 Each reader gets a valid file of its kind, then that file mutated by hypothesis (bytes flipped,
 cut, inserted, or the structure's values replaced), and plain random bytes. Whatever comes out,
-the reader either reads it or raises :class:`~pipeline.errors.InputError`: never another
+the reader either reads it or raises :class:`~pipeline.core.errors.InputError`: never another
 exception, never a hang (hypothesis' deadline), never an allocation the file cannot justify.
 """
 
@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 from tests.sessions import make_calibration, write_minimal_session
 
 FUZZ = settings(
@@ -60,8 +60,9 @@ def reads_or_refuses(read, path) -> None:
 
 JSON_VALUES = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=8),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner,
-                                                                max_size=4),
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4)
+    ),
     max_leaves=12,
 )
 
@@ -75,7 +76,7 @@ def session_text(tmp_path_factory) -> str:
 @FUZZ
 @given(data=st.data())
 def test_session_json(tmp_path, session_text, data):
-    from pipeline.session import load_session
+    from pipeline.data.session import load_session
 
     original = json.loads(session_text)
     choice = data.draw(st.sampled_from(["bytes", "values", "random"]))
@@ -94,10 +95,9 @@ def test_session_json(tmp_path, session_text, data):
 @FUZZ
 @given(data=st.data())
 def test_mediapipe_json(tmp_path, data):
-    from pipeline.keypoint_import import import_keypoints
+    from pipeline.reconstruction.keypoint_import import import_keypoints
 
-    frame = [{"label": "Right", "score": 0.9,
-              "landmarks": [[0.5, 0.5, 0.0]] * 21}]
+    frame = [{"label": "Right", "score": 0.9, "landmarks": [[0.5, 0.5, 0.0]] * 21}]
     original = json.dumps([frame, frame]).encode()
     text = data.draw(mutated(original) | st.binary(max_size=200))
     path = tmp_path / "mp.json"
@@ -111,7 +111,7 @@ def test_mediapipe_json(tmp_path, data):
 
 @pytest.fixture(scope="module")
 def calibration_bytes(tmp_path_factory) -> bytes:
-    from pipeline.calibration import save_calibration
+    from pipeline.data.calibration import save_calibration
 
     path = tmp_path_factory.mktemp("fuzz") / "calibration.toml"
     save_calibration(path, make_calibration(("cam0", "cam1")))
@@ -121,7 +121,7 @@ def calibration_bytes(tmp_path_factory) -> bytes:
 @FUZZ
 @given(data=st.data())
 def test_calibration_toml(tmp_path, calibration_bytes, data):
-    from pipeline.calibration import load_calibration
+    from pipeline.data.calibration import load_calibration
 
     path = tmp_path / "calibration.toml"
     path.write_bytes(data.draw(mutated(calibration_bytes) | st.binary(max_size=200)))
@@ -143,7 +143,7 @@ def keypoints_bytes(tmp_path_factory) -> bytes:
 @FUZZ
 @given(data=st.data())
 def test_keypoints_npz(tmp_path, keypoints_bytes, data):
-    from pipeline.timeline import load_keypoints2d
+    from pipeline.data.keypoints2d import load_keypoints2d
 
     path = tmp_path / "keypoints2d.npz"
     path.write_bytes(data.draw(mutated(keypoints_bytes) | st.binary(max_size=300)))
@@ -153,7 +153,7 @@ def test_keypoints_npz(tmp_path, keypoints_bytes, data):
 @FUZZ
 @given(data=st.data())
 def test_result_npz(tmp_path, data):
-    from pipeline.filtering import read_joints_npz
+    from pipeline.reconstruction.filtering import read_joints_npz
 
     path = tmp_path / "keypoints3d.npz"
     np.savez(path, xyz=np.zeros((4, 2, 21, 3), np.float32))
@@ -165,11 +165,14 @@ def test_result_npz(tmp_path, data):
 @FUZZ
 @given(data=st.data())
 def test_midi(tmp_path, data):
-    from pipeline.midi import Notes, read_midi, write_midi
+    from pipeline.core.midi import Notes, read_midi, write_midi
 
     path = tmp_path / "performance.mid"
-    write_midi(path, Notes([0.0, 0.5, 1.0], [0.4, 0.9, 1.5], [60, 64, 67], [80, 70, 90]),
-               sustain=[(0.2, 1.2)])
+    write_midi(
+        path,
+        Notes([0.0, 0.5, 1.0], [0.4, 0.9, 1.5], [60, 64, 67], [80, 70, 90]),
+        sustain=[(0.2, 1.2)],
+    )
     original = path.read_bytes()
     path.write_bytes(data.draw(mutated(original) | st.binary(max_size=200)))
     reads_or_refuses(read_midi, path)
@@ -193,8 +196,8 @@ def motion_bytes() -> bytes:
 @settings(FUZZ, max_examples=30, deadline=None)  # the first read builds the hand models
 @given(data=st.data())
 def test_motion_pkl(tmp_path, motion_bytes, data):
-    from pipeline.dataset import read_piece
-    from pipeline.midi import Notes, write_midi
+    from pipeline.core.midi import Notes, write_midi
+    from pipeline.data.dataset import read_piece
 
     folder = tmp_path / "001"
     shutil.rmtree(folder, ignore_errors=True)
@@ -208,15 +211,24 @@ def _hand(offset: float) -> list[float]:
     return [v for j in range(21) for v in (100.0 + offset + j, 200.0 + j, 0.9)]
 
 
-OPENPOSE = [{"version": 1.3, "people": [{"hand_left_keypoints_2d": _hand(0.0),
-                                        "hand_right_keypoints_2d": _hand(300.0)}]}] * 2
+OPENPOSE = [
+    {
+        "version": 1.3,
+        "people": [{"hand_left_keypoints_2d": _hand(0.0), "hand_right_keypoints_2d": _hand(300.0)}],
+    }
+] * 2
 MMPOSE = {
     "meta_info": {"dataset_name": "coco_wholebody"},
     "instance_info": [
-        {"frame_id": f + 1, "instances": [{
-            "keypoints": [[100.0 + k, 200.0] for k in range(133)],
-            "keypoint_scores": [0.9] * 133,
-        }]}
+        {
+            "frame_id": f + 1,
+            "instances": [
+                {
+                    "keypoints": [[100.0 + k, 200.0] for k in range(133)],
+                    "keypoint_scores": [0.9] * 133,
+                }
+            ],
+        }
         for f in range(2)
     ],
 }
@@ -225,7 +237,7 @@ MMPOSE = {
 @FUZZ
 @given(data=st.data(), form=st.sampled_from([("openpose", OPENPOSE), ("mmpose", MMPOSE)]))
 def test_openpose_and_mmpose_json(tmp_path, data, form):
-    from pipeline.keypoint_import import import_keypoints
+    from pipeline.reconstruction.keypoint_import import import_keypoints
 
     name, document = form
     original = json.dumps(document).encode()
@@ -235,7 +247,7 @@ def test_openpose_and_mmpose_json(tmp_path, data, form):
 
 
 def test_the_fuzzed_documents_are_valid_to_begin_with(tmp_path):
-    from pipeline.keypoint_import import import_keypoints
+    from pipeline.reconstruction.keypoint_import import import_keypoints
 
     for name, document in (("openpose", OPENPOSE), ("mmpose", MMPOSE)):
         path = tmp_path / f"{name}.json"

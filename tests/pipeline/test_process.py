@@ -7,12 +7,12 @@ import shutil
 
 import pytest
 
-from pipeline.errors import InputError
-from pipeline.evaluation import evaluate_session
-from pipeline.midi import Notes, write_midi
+from pipeline.core.errors import InputError
+from pipeline.core.midi import Notes, write_midi
+from pipeline.data.results import result_path
 from pipeline.process import parse_stages, process_session
-from pipeline.results import result_path
-from pipeline.sync import UnsyncedError
+from pipeline.reconstruction.evaluation import evaluate_session
+from pipeline.reconstruction.sync import UnsyncedError
 from tests.test_cli import run_main
 
 STAGES = ["triangulate", "filter", "fit", "ik"]
@@ -127,7 +127,7 @@ def test_stage_status_follows_the_edited_capture(processed, tmp_path):
     import copy as copying
     import dataclasses
 
-    from pipeline.capture import load_capture
+    from pipeline.data.capture import load_capture
     from pipeline.process import stage_status
 
     session, _ = processed
@@ -155,7 +155,7 @@ def test_stage_status_follows_the_edited_capture(processed, tmp_path):
 
 
 def test_a_missing_result_has_status_missing(small_synthetic_session):
-    from pipeline.capture import load_capture
+    from pipeline.data.capture import load_capture
     from pipeline.process import stage_status
 
     capture = load_capture(small_synthetic_session)

@@ -13,7 +13,7 @@ from PySide6.QtCore import QPoint, QPointF, Qt
 from PySide6.QtGui import QColor, QContextMenuEvent, QImage, QWheelEvent
 from PySide6.QtWidgets import QApplication
 
-from pipeline.video import VideoReader, VideoWriter
+from pipeline.data.video import VideoReader, VideoWriter
 from widgets.camera_view import (
     HAND_BONES,
     HAND_COLORS,

@@ -11,8 +11,8 @@ from PySide6.QtCore import QEvent, QPoint, QPointF, Qt
 from PySide6.QtGui import QColor, QHelpEvent, QWheelEvent
 from PySide6.QtWidgets import QApplication, QToolTip
 
-from pipeline.fingering_analysis import NoteFingering, fingering_statistics
-from pipeline.midi import Notes
+from pipeline.core.midi import Notes
+from pipeline.reconstruction.fingering import NoteFingering, fingering_statistics
 from widgets.fingering_view import FINGER_COLORS, UNKNOWN_COLOR, FingeringView
 
 OFFSET_S = 0.25

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("pytestqt")
 
-from pipeline.video import VideoReader, VideoWriter
+from pipeline.data.video import VideoReader, VideoWriter
 from widgets.frame_source import FrameSource, rgb_to_qimage
 
 SIZE = (64, 48)

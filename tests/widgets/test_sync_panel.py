@@ -10,9 +10,9 @@ pytest.importorskip("pytestqt")
 from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QApplication
 
-from pipeline.midi import Notes
-from pipeline.session import SyncOffsets
-from pipeline.sync import CameraSync, Method, MidiSync, OffsetEstimate, SyncResult
+from pipeline.core.midi import Notes
+from pipeline.data.session import SyncOffsets
+from pipeline.reconstruction.sync import CameraSync, Method, MidiSync, OffsetEstimate, SyncResult
 from widgets.sync_panel import (
     SyncPanel,
     SyncStatus,
@@ -155,16 +155,27 @@ def test_sync_status_of_a_sync_result():
         "cam0",
         {
             "cam0": CameraSync(0.0, 1.0, "reference"),
-            "cam1": CameraSync(4.0, 0.0, "kept", "no estimate can be trusted", estimates=(
-                OffsetEstimate(Method.AUDIO, 7.5, 0.1, False, "confidence 0.10 < 0.3"),
-                OffsetEstimate(Method.MIDI, None, 0.0, False, "no audio onset matches"),
-            )),
-            "cam2": CameraSync(-3.0, 0.9, "midi", "outvoted: keypoints says +1.00 frames",
-                               estimates=(
-                OffsetEstimate(Method.AUDIO, -3.02, 0.2, False, "unsure"),
-                OffsetEstimate(Method.MIDI, -3.0, 0.9, True, "30 of 32 notes"),
-                OffsetEstimate(Method.KEYPOINTS, 1.0, 0.5, True, "epipolar error 3 px"),
-            )),
+            "cam1": CameraSync(
+                4.0,
+                0.0,
+                "kept",
+                "no estimate can be trusted",
+                estimates=(
+                    OffsetEstimate(Method.AUDIO, 7.5, 0.1, False, "confidence 0.10 < 0.3"),
+                    OffsetEstimate(Method.MIDI, None, 0.0, False, "no audio onset matches"),
+                ),
+            ),
+            "cam2": CameraSync(
+                -3.0,
+                0.9,
+                "midi",
+                "outvoted: keypoints says +1.00 frames",
+                estimates=(
+                    OffsetEstimate(Method.AUDIO, -3.02, 0.2, False, "unsure"),
+                    OffsetEstimate(Method.MIDI, -3.0, 0.9, True, "30 of 32 notes"),
+                    OffsetEstimate(Method.KEYPOINTS, 1.0, 0.5, True, "epipolar error 3 px"),
+                ),
+            ),
         },
         MidiSync(0.2, "audio", matched_notes=30, midi_notes=32, residual_ms=1.25, confidence=0.7),
     )

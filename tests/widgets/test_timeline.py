@@ -11,7 +11,7 @@ from PySide6.QtCore import QPoint, QPointF, Qt
 from PySide6.QtGui import QColor, QWheelEvent
 from PySide6.QtWidgets import QApplication
 
-from pipeline.midi import Notes
+from pipeline.core.midi import Notes
 from widgets.timeline import (
     ENVELOPE,
     NOTE_DEFAULT,

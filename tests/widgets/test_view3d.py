@@ -12,7 +12,7 @@ pytest.importorskip("pytestqt")
 import pyvista as pv
 from PySide6.QtGui import QGuiApplication
 
-from pipeline.piano import GRAND, KEY_COUNT, key_target_point
+from pipeline.core.piano import GRAND, KEY_COUNT, key_target_point
 from tests.sessions import make_calibration
 from widgets.piano_scene import PRESSED_RGB
 from widgets.view3d import (

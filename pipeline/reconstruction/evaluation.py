@@ -1,0 +1,287 @@
+"""``main.py evaluate SESSION --json``: every quality figure of the contract.
+
+Figures that need a stage's result are ``null`` until that stage has run; the ground-truth figures
+(``f1_ground_truth``, the MPJPEs, the outlier and sync figures) only for synthetic sessions, which
+hold ``ground_truth/``. Key-press figures follow the contract: per frame from the first note-on to
+the last note-off on the common timeline, the keys the motion presses against the keys the MIDI
+holds (the MIDI placed with the session's current ``midi_offset_s``), averaged over those frames.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.core.errors import InputError
+from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys, mpjpe_mm
+from pipeline.core.midi import Notes, piano_roll
+from pipeline.core.npz_io import read_npz
+from pipeline.data.capture import Capture, load_capture
+from pipeline.data.results import result_path
+
+STAGE_JOINTS = {
+    "triangulated": ("triangulate", "xyz"),
+    "filtered": ("filter", "xyz"),
+    "fitted": ("fit", "joints"),
+    "ik": ("ik", "joints"),
+}
+"""The contract's MPJPE names, with the stage and array that hold those joints."""
+
+
+def evaluate_session(
+    path: str | os.PathLike[str], *, capture: Capture | None = None
+) -> dict[str, Any]:
+    """The contract's ``evaluate --json`` object for the session at ``path``.
+
+    ``capture``, when given, is the session as it is being edited (its MIDI offset is used).
+    """
+    capture = load_capture(path) if capture is None else capture
+    root = capture.session.root
+    truth = _ground_truth(root)
+    frames = _frame_count(capture, truth)
+    stages = {name: _joints(root, stage, key) for name, (stage, key) in STAGE_JOINTS.items()}
+    held = _held_keys(capture, capture.session.sync.midi_offset_s, frames)
+    before = _key_press(stages["fitted"], held)
+    after = _key_press(stages["ik"], held)
+    report: dict[str, Any] = {
+        "frames": frames,
+        "f1_ground_truth": None,
+        "precision_before_ik": before[0],
+        "recall_before_ik": before[1],
+        "f1_before_ik": before[2],
+        "precision_after_ik": after[0],
+        "recall_after_ik": after[1],
+        "f1_after_ik": after[2],
+        "mpjpe_mm": {name: None for name in stages},
+        "outliers": {"planted": None, "rejected": None, "recall": None, "inliers_kept": None},
+        "sync_error": {"camera_frames_max": None, "midi_ms": None},
+    }
+    if truth is not None:
+        _add_ground_truth_figures(report, capture, truth, stages, frames)
+    return _finite_or_null(report)
+
+
+def _ground_truth(root: Path) -> dict[str, Any] | None:
+    folder = root / "ground_truth"
+    if not folder.is_dir():
+        return None
+    joints_path = folder / "joints3d.npz"
+    joints = _joint_array(joints_path, read_npz(joints_path, ["xyz"])["xyz"], "xyz")
+    sync = _true_sync(folder / "sync.json")
+    outliers = None
+    if (folder / "outliers.npz").is_file():
+        outliers = {
+            name: np.asarray(array, dtype=bool)
+            for name, array in read_npz(folder / "outliers.npz").items()
+        }
+    return {"joints": joints, "sync": sync, "outliers": outliers}
+
+
+def _true_sync(path: Path) -> dict[str, Any]:
+    """``ground_truth/sync.json``: ``{"camera_offsets": {camera: frames}, "midi_offset_s": s}``."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "no such file (the ground truth's offsets)") from None
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as error:
+        raise InputError(path, f"cannot be read as JSON ({type(error).__name__})") from None
+    offsets = data.get("camera_offsets") if isinstance(data, dict) else None
+    midi = data.get("midi_offset_s") if isinstance(data, dict) else None
+    if not isinstance(offsets, dict) or not all(_is_number(v) for v in offsets.values()):
+        raise InputError(path, "needs 'camera_offsets': {camera: frames}")
+    if not _is_number(midi):
+        raise InputError(path, "needs 'midi_offset_s' (seconds)")
+    return {
+        "camera_offsets": {str(k): float(v) for k, v in offsets.items()},
+        "midi_offset_s": float(midi),
+    }
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _joint_array(path: Path, array: NDArray, key: str) -> NDArray[np.float64]:
+    """``(F, 2, 21, 3)`` float joints, or an input error naming the file."""
+    if array.ndim != 4 or array.shape[1:] != (2, 21, 3) or array.dtype.kind not in "fiu":
+        raise InputError(
+            path,
+            f"{key!r} must be a (frames, 2, 21, 3) array of numbers, "
+            f"got {array.dtype} {array.shape}",
+        )
+    return np.asarray(array, dtype=np.float64)
+
+
+def _frame_count(capture: Capture, truth) -> int:
+    """Frames of the common timeline (the contract: the reference camera's frame count; without
+    keypoints, the ground truth's, or the frames of the latest result, as for an imported
+    dataset piece)."""
+    session = capture.session
+    keypoints = session.keypoints2d_path
+    if keypoints is not None and keypoints.is_file():
+        key = f"{session.cameras[0]}/score"
+        arrays = read_npz(keypoints)
+        if key in arrays:
+            frames = int(arrays[key].shape[0]) if arrays[key].ndim else 0
+            if frames == 0:
+                raise InputError(keypoints, f"{key!r} holds no frames: nothing to evaluate")
+            return frames
+    if truth is not None:
+        return int(truth["joints"].shape[0])
+    for stage, key in reversed(list(STAGE_JOINTS.values())):
+        joints = _joints(session.root, stage, key)
+        if joints is not None:
+            return len(joints)
+    raise InputError(
+        session.json_path, "cannot tell the number of frames: no keypoints2d and no results"
+    )
+
+
+def _joints(root: Path, stage: str, key: str) -> NDArray[np.float64] | None:
+    path = result_path(root, stage)
+    if not path.is_file():
+        return None
+    return _joint_array(path, read_npz(path, [key])[key], key)
+
+
+def _held_keys(capture: Capture, midi_offset_s: float, frames: int) -> NDArray[np.bool_]:
+    return held_keys(capture.performance.notes, midi_offset_s, capture.session.fps, frames)
+
+
+def held_keys(notes: Notes, midi_offset_s: float, fps: float, frames: int) -> NDArray[np.bool_]:
+    """``(frames, 88)`` bool: the keys the MIDI holds at each common frame (its notes on the
+    keyboard, MIDI time ``tau`` placed at common time ``tau + midi_offset_s``)."""
+    notes = notes[notes.on_keyboard].shifted(midi_offset_s)
+    return piano_roll(notes, fps, frames)
+
+
+def _key_press(joints, held) -> tuple[float | None, float | None, float | None]:
+    if joints is None:
+        return None, None, None
+    frames = min(len(joints), len(held))
+    scores = key_press_scores_during_notes(motion_pressed_keys(joints[:frames]), held[:frames])
+    return scores.precision, scores.recall, scores.f1
+
+
+def _add_ground_truth_figures(report, capture: Capture, truth, stages, frames: int) -> None:
+    true_joints = truth["joints"]
+    true_sync = truth["sync"]
+    held = _held_keys(capture, float(true_sync["midi_offset_s"]), len(true_joints))
+    report["f1_ground_truth"] = _key_press(true_joints, held)[2]
+    for name, joints in stages.items():
+        if joints is not None:
+            count = min(len(joints), len(true_joints))
+            report["mpjpe_mm"][name] = mpjpe_mm(joints[:count], true_joints[:count])
+    sync = capture.session.sync
+    report["sync_error"]["camera_frames_max"] = max(
+        abs(sync.camera_offsets[c] - float(true_sync["camera_offsets"].get(c, 0.0)))
+        for c in capture.session.cameras
+    )
+    report["sync_error"]["midi_ms"] = abs(sync.midi_offset_s - true_sync["midi_offset_s"]) * 1e3
+    if truth["outliers"] is not None:
+        report["outliers"] = _outlier_figures(capture, truth["outliers"], frames)
+
+
+def _outlier_figures(capture: Capture, planted: dict[str, NDArray], frames: int):
+    """How the triangulation's inlier masks treat the detections corrupted on purpose.
+
+    A detection of camera ``c`` at common frame ``f`` comes from video frame
+    ``round(f + offset_c)`` (with the session's offsets); it is planted when that video frame's
+    detection was corrupted.
+    """
+    path = result_path(capture.session.root, "triangulate")
+    if not path.is_file():
+        return {"planted": None, "rejected": None, "recall": None, "inliers_kept": None}
+    inliers = np.asarray(read_npz(path, ["inliers"])["inliers"], dtype=bool)
+    cameras = capture.session.cameras
+    keypoints = capture.session.keypoints2d_path
+    scores = read_npz(keypoints, [f"{c}/score" for c in cameras])
+    scores = {c: np.asarray(scores[f"{c}/score"]) for c in cameras}
+    missing = [c for c in cameras if c not in planted]
+    if missing:
+        outliers = capture.session.root / "ground_truth" / "outliers.npz"
+        raise InputError(outliers, f"has no array for camera {missing[0]!r}")
+    wrong = [c for c in cameras if planted[c].shape != scores[c].shape]
+    if wrong:
+        outliers = capture.session.root / "ground_truth" / "outliers.npz"
+        raise InputError(
+            outliers,
+            f"{wrong[0]!r} must have the shape of its keypoints' scores "
+            f"{scores[wrong[0]].shape}, got {planted[wrong[0]].shape}",
+        )
+    if inliers.ndim != 4 or inliers.shape[0] != len(cameras) or inliers.shape[1] < frames:
+        raise InputError(
+            path, f"'inliers' must be ({len(cameras)}, {frames}, 2, 21), got {inliers.shape}"
+        )
+    planted_total = rejected = good_total = good_kept = 0
+    for index, camera in enumerate(capture.session.cameras):
+        video_frame = np.round(np.arange(frames) + capture.session.sync.camera_offsets[camera])
+        valid = (video_frame >= 0) & (video_frame < len(scores[camera]))
+        source = video_frame[valid].astype(np.int64)
+        detected = scores[camera][source] > 0
+        corrupted = planted[camera][source] & detected
+        used = inliers[index, :frames][valid]
+        planted_total += int(corrupted.sum())
+        rejected += int((corrupted & ~used).sum())
+        good = detected & ~corrupted
+        good_total += int(good.sum())
+        good_kept += int((good & used).sum())
+    return {
+        "planted": planted_total,
+        "rejected": rejected,
+        "recall": rejected / planted_total if planted_total else None,
+        "inliers_kept": good_kept / good_total if good_total else None,
+    }
+
+
+def _finite_or_null(value):
+    """JSON has no NaN: replace non-finite numbers (and numpy scalars) recursively."""
+    if isinstance(value, dict):
+        return {k: _finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def report_lines(report: dict[str, Any]) -> list[str]:
+    """The figures of :func:`evaluate_session` as lines for a person (``n/a`` for ``null``)."""
+
+    def number(value, form: str = "{:.3f}") -> str:
+        return "n/a" if value is None else form.format(value)
+
+    lines = [f"{report['frames']} frames on the common timeline"]
+    lines.append(f"{'key presses':<22}{'precision':>10}{'recall':>10}{'F1':>10}")
+    for name, key in (("before IK", "before_ik"), ("after IK", "after_ik")):
+        figures = [number(report[f"{kind}_{key}"]) for kind in ("precision", "recall", "f1")]
+        lines.append(f"  {name:<20}" + "".join(f"{text:>10}" for text in figures))
+    if report["f1_ground_truth"] is not None:
+        lines.append(f"  {'true motion':<20}{'':>20}{number(report['f1_ground_truth']):>10}")
+    mpjpe = report["mpjpe_mm"]
+    if any(value is not None for value in mpjpe.values()):
+        names = {"ik": "after IK"}
+        shown = ", ".join(
+            f"{names.get(name, name)} {number(v, '{:.2f}')}" for name, v in mpjpe.items()
+        )
+        lines.append(f"{'joint error (mm)':<22}{shown}")
+    outliers = report["outliers"]
+    if outliers["planted"] is not None:
+        lines.append(
+            f"{'planted outliers':<22}{number(outliers['recall'], '{:.1%}')} of "
+            f"{outliers['planted']:,} rejected, {number(outliers['inliers_kept'], '{:.1%}')} "
+            "of the good detections kept"
+        )
+    sync = report["sync_error"]
+    if sync["camera_frames_max"] is not None or sync["midi_ms"] is not None:
+        lines.append(
+            f"{'sync error':<22}cameras {number(sync['camera_frames_max'], '{:.4f}')} frames "
+            f"at most, MIDI {number(sync['midi_ms'], '{:.3f}')} ms"
+        )
+    return lines

@@ -1,0 +1,238 @@
+"""From fingertip targets to hand poses: inverse kinematics over all frames at once.
+
+The unknowns are the simulated hand's 27 degrees of freedom per frame
+(:mod:`pipeline.core.hand_dofs`),
+so every pose the virtual pianist produces is one a physics controller can follow. The loss, in
+millimetres and radians:
+
+- fingertip error to its target, weighted by how much the finger is playing (pressing fingers
+  count most, resting fingers a little);
+- a barrier that keeps fingertips that are not pressing from going lower than their targets
+  (which never press a key), and one that keeps the hands' wrists apart;
+- a prior toward a relaxed, curved hand and toward the wrist placement a pianist's forearm gives
+  (height over the keys, the yaw of a forearm coming from the player's elbow);
+- joint limits (a barrier inside the optimisation, an exact clamp after it);
+- smoothness: squared accelerations of every degree of freedom.
+
+Solved with L-BFGS on all frames of both hands together, in float64 on the CPU (or the GPU).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from pipeline.core.hand_dofs import DOF_NAMES, NUM_DOFS, clamp_to_limits, dof_limits
+from pipeline.core.hand_model import FINGERTIPS, HandModel
+from pipeline.core.progress import Progress, no_progress
+
+LEFT, RIGHT = 0, 1
+SIDES = ("left", "right")
+
+RELAXED = {
+    "thumb_cmc_abd": 0.30,
+    "thumb_cmc_flex": 0.30,
+    "thumb_cmc_rot": -0.40,
+    "thumb_mcp_flex": 0.20,
+    "thumb_ip_flex": 0.20,
+    **{f"{finger}_mcp_flex": 0.45 for finger in ("index", "middle", "ring", "pinky")},
+    **{f"{finger}_pip_flex": 0.75 for finger in ("index", "middle", "ring", "pinky")},
+    **{f"{finger}_dip_flex": 0.35 for finger in ("index", "middle", "ring", "pinky")},
+}
+"""A relaxed playing hand: fingers curved, thumb turned toward them (radians)."""
+
+
+@dataclass(frozen=True)
+class SolverWeights:
+    """Weights of the loss terms (per frame, per unit in millimetres or radians)."""
+
+    pressing_tip: float = 300.0
+    active_tip: float = 4.0
+    resting_tip: float = 0.15
+    clearance: float = 200.0
+    clearance_z: float = 0.0135
+    clearance_margin: float = 0.001
+    wrist_height: float = 0.02
+    wrist_height_m: float = 0.065
+    wrist_yaw: float = 2.0
+    wrist_tilt: float = 5.0
+    relaxed: float = 1.0
+    limits: float = 1e4
+    acceleration: float = 100.0
+    wrist_acceleration: float = 5.0
+    wrist_turn_acceleration: float = 3000.0
+    hands_apart: float = 50.0
+    hands_apart_m: float = 0.07
+    iterations: int = 300
+
+
+@dataclass(frozen=True)
+class HandPoses:
+    """Solved motion of both hands on the frame times.
+
+    Attributes
+    ----------
+    dofs
+        (F, 2, 27) the simulated hand's degrees of freedom (metres, radians), left then right.
+    joints
+        (F, 2, 21, 3) joints in the contract's order, metres.
+    tip_error_mm
+        (F, 2, 5) distance of each fingertip from its target.
+    """
+
+    dofs: NDArray[np.float64]
+    joints: NDArray[np.float64]
+    tip_error_mm: NDArray[np.float64]
+
+
+def relaxed_dofs() -> torch.Tensor:
+    """(27,) the relaxed hand at the origin, palm down, fingers along +y."""
+    dofs = torch.zeros(NUM_DOFS, dtype=torch.float64)
+    for name, value in RELAXED.items():
+        dofs[DOF_NAMES.index(name)] = value
+    return dofs
+
+
+def solve_poses(
+    tips: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    pressing: NDArray[np.bool_],
+    centre: NDArray[np.float64],
+    models: tuple[HandModel, HandModel],
+    betas: NDArray[np.float64],
+    *,
+    solver: SolverWeights | None = None,
+    progress: Progress | None = None,
+) -> HandPoses:
+    """Poses of both hands that put the fingertips on their targets.
+
+    Parameters
+    ----------
+    tips
+        (F, 2, 5, 3) fingertip targets, metres (thumb to little finger).
+    weights
+        (F, 2, 5) in [0, 1]: how much each target matters (1 while playing, 0 at rest).
+    pressing
+        (F, 2, 5) bool: the fingertip holds a key down or is about to press or release one;
+        these targets are met closely and the clearance barrier does not apply to them.
+    centre
+        (F, 2, 3) each hand's reference point (lateral position of its middle finger).
+    models
+        The left and the right hand model, float64.
+    betas
+        (2, 10) shape coefficients of each hand.
+    """
+    solver = solver or SolverWeights()
+    progress = progress or no_progress()
+    device = next(iter(models[0].buffers())).device
+    target = torch.as_tensor(tips, dtype=torch.float64, device=device)
+    weight = _tip_weights(weights, pressing, solver, device)
+    press = torch.as_tensor(pressing, device=device)
+    beta = torch.as_tensor(betas, dtype=torch.float64, device=device)
+    dofs = _initial_dofs(models, beta, target, centre, device)
+    yaw = _forearm_yaw(torch.as_tensor(centre, dtype=torch.float64, device=device))
+    lo, hi = dof_limits(torch.float64, device)
+    relaxed = relaxed_dofs().to(device)
+    dofs.requires_grad_(True)
+    optimiser = torch.optim.LBFGS(
+        [dofs],
+        lr=1.0,
+        max_iter=solver.iterations,
+        history_size=20,
+        line_search_fn="strong_wolfe",
+        tolerance_grad=1e-9,
+        tolerance_change=1e-12,
+    )
+    state = {"evaluations": 0}
+
+    def closure() -> torch.Tensor:
+        optimiser.zero_grad()
+        joints = _forward(models, dofs, beta)
+        loss = _loss(dofs, joints, target, weight, press, yaw, relaxed, lo, hi, solver)
+        loss.backward()
+        state["evaluations"] += 1
+        progress(min(state["evaluations"] / (1.3 * solver.iterations), 1.0), "solving poses")
+        return loss
+
+    # One thread: on two cores torch's thread pool costs more than it gains for this problem
+    # size, and many times more when other processes compete for the cores.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        optimiser.step(closure)
+    finally:
+        torch.set_num_threads(threads)
+    with torch.no_grad():
+        final = clamp_to_limits(dofs.detach())
+        joints = _forward(models, final, beta)
+        error = torch.linalg.norm(joints[:, :, FINGERTIPS] - target, dim=-1) * 1000
+    return HandPoses(
+        dofs=final.cpu().numpy(), joints=joints.cpu().numpy(), tip_error_mm=error.cpu().numpy()
+    )
+
+
+def _tip_weights(weights, pressing, solver: SolverWeights, device) -> torch.Tensor:
+    active = torch.as_tensor(weights, dtype=torch.float64, device=device)
+    press = torch.as_tensor(pressing, dtype=torch.float64, device=device)
+    weight = solver.resting_tip + (solver.active_tip - solver.resting_tip) * active
+    return torch.where(press > 0, torch.full_like(weight, solver.pressing_tip), weight)
+
+
+def _forward(models, dofs: torch.Tensor, betas: torch.Tensor) -> torch.Tensor:
+    """(F, 2, 21, 3) joints of both hands."""
+    joints = [models[h].forward_dofs(dofs[:, h], betas[h]).joints21 for h in (LEFT, RIGHT)]
+    return torch.stack(joints, dim=1)
+
+
+def _initial_dofs(models, betas, target, centre, device) -> torch.Tensor:
+    """Relaxed hands placed so that their mean fingertip lies on the targets' mean."""
+    relaxed = relaxed_dofs().to(device)
+    frames = target.shape[0]
+    dofs = relaxed.repeat(frames, 2, 1)
+    for h in (LEFT, RIGHT):
+        rest_tips = models[h].forward_dofs(relaxed, betas[h]).joints21[list(FINGERTIPS)]
+        offset = rest_tips.mean(dim=0)
+        mean_target = target[:, h].mean(dim=1)
+        dofs[:, h, 0:3] = mean_target - offset
+    return dofs.detach()
+
+
+def _forearm_yaw(centre: torch.Tensor) -> torch.Tensor:
+    """(F, 2) the wrist yaw a forearm from the player's elbow gives (radians about z)."""
+    elbow = torch.tensor([[-0.22, -0.32], [0.22, -0.32]], dtype=centre.dtype, device=centre.device)
+    reach = centre[..., :2] - elbow
+    # Fingers point along +y at zero yaw; a hand to the right of its elbow turns clockwise.
+    return -torch.atan2(reach[..., 0], reach[..., 1]) * 0.6
+
+
+def _loss(dofs, joints, target, weight, press, yaw, relaxed, lo, hi, solver: SolverWeights):
+    frames = dofs.shape[0]
+    tips = joints[:, :, FINGERTIPS]
+    error_mm = (tips - target) * 1000.0
+    loss = torch.sum(weight * torch.sum(error_mm**2, dim=-1))
+    # Fingertips that are not pressing may go as low as their targets (which never press) but
+    # no lower, up to the black keys' tops.
+    floor = torch.minimum(target[..., 2], torch.full_like(target[..., 2], solver.clearance_z))
+    clear_mm = torch.relu((floor - solver.clearance_margin - tips[..., 2]) * 1000.0)
+    loss = loss + solver.clearance * torch.sum(torch.where(press, 0.0, clear_mm**2))
+    wrist = joints[:, :, 0]
+    loss = loss + solver.wrist_height * torch.sum(
+        ((wrist[..., 2] - solver.wrist_height_m) * 1e3) ** 2
+    )
+    loss = loss + solver.wrist_yaw * torch.sum((dofs[..., 5] - yaw) ** 2)
+    loss = loss + solver.wrist_tilt * torch.sum(dofs[..., 3:5] ** 2)
+    loss = loss + solver.relaxed * torch.sum((dofs[..., 6:] - relaxed[6:]) ** 2)
+    loss = loss + solver.limits * torch.sum(torch.relu(lo - dofs) ** 2 + torch.relu(dofs - hi) ** 2)
+    gap = wrist[:, RIGHT, 0] - wrist[:, LEFT, 0]
+    loss = loss + solver.hands_apart * torch.sum(
+        torch.relu((solver.hands_apart_m - gap) * 1e3) ** 2
+    )
+    if frames > 2:
+        accel = dofs[2:] - 2 * dofs[1:-1] + dofs[:-2]
+        loss = loss + solver.wrist_acceleration * torch.sum((accel[..., :3] * 1e3) ** 2)
+        loss = loss + solver.wrist_turn_acceleration * torch.sum(accel[..., 3:6] ** 2)
+        loss = loss + solver.acceleration * torch.sum(accel[..., 6:] ** 2)
+    return loss / frames

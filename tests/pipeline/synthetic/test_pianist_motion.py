@@ -1,0 +1,74 @@
+"""The virtual pianist's motion: it plays the notes, within the hand's limits, smoothly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.core.hand_dofs import dof_limits
+from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
+from pipeline.core.midi import Notes, piano_roll
+from pipeline.synthetic.pianist.performer import perform
+
+FPS = 59.94
+
+
+def passage() -> tuple[Notes, np.ndarray]:
+    """Two seconds: a right-hand run over a left-hand chord and a bass line, hands close."""
+    run = [72, 74, 76, 77, 79, 77, 76, 74, 72, 71, 72]
+    onset_r = 0.5 + np.arange(len(run)) * 0.12
+    left = [[48, 52, 55], [47, 50, 55], [48, 52, 55]]
+    onset_l = [0.5, 1.0, 1.5]
+    onset, offset, pitch, hands = [], [], [], []
+    for t, p in zip(onset_r, run, strict=True):
+        onset.append(t), offset.append(t + 0.1), pitch.append(p), hands.append(1)
+    for t, chord in zip(onset_l, left, strict=True):
+        for p in chord:
+            onset.append(t), offset.append(t + 0.45), pitch.append(p), hands.append(0)
+    notes = Notes(onset, offset, pitch, 70)
+    order = np.lexsort((notes.pitch, notes.onset_s))
+    return notes[order], np.array(hands, dtype=np.int8)[order]
+
+
+@pytest.fixture(scope="module")
+def played():
+    notes, hands = passage()
+    times = np.arange(int(2.6 * FPS)) / FPS
+    return notes, perform(notes, times, hands=hands)
+
+
+def test_it_presses_the_keys_the_notes_hold(played):
+    notes, motion = played
+    held = piano_roll(notes, FPS, len(motion.times_s))
+    scores = key_press_scores_during_notes(motion_pressed_keys(motion.poses.joints), held)
+    assert scores.f1 >= 0.97
+
+
+def test_poses_stay_within_the_joint_limits(played):
+    _, motion = played
+    lo, hi = (x.numpy() for x in dof_limits(torch.float64, "cpu"))
+    dofs = motion.poses.dofs
+    assert np.all(dofs >= lo - 1e-9) and np.all(dofs <= hi + 1e-9)
+
+
+def test_motion_is_smooth(played):
+    _, motion = played
+    joints = motion.poses.joints
+    speed = np.linalg.norm(np.diff(joints, axis=0), axis=-1) * FPS  # m/s
+    # Pianists' fingertips rarely exceed about 1 m/s; wrists reach that only in leaps.
+    assert np.percentile(speed, 99) < 1.2
+    assert np.max(speed[:, :, 0]) < 1.5
+
+
+def test_the_hands_never_touch(played):
+    _, motion = played
+    joints = motion.poses.joints
+    gaps = np.linalg.norm(joints[:, 0, :, None] - joints[:, 1, None, :], axis=-1)
+    assert gaps.min() > 0.015
+
+
+def test_each_note_has_a_finger_of_its_hand(played):
+    notes, motion = played
+    assert set(np.unique(motion.fingers)) <= {1, 2, 3, 4, 5}
+    assert len(motion.fingers) == len(notes)
