@@ -30,6 +30,8 @@ class _OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from pipeline.stages import STAGES
+
     parser = _OneLineParser(prog="main.py", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", parser_class=_OneLineParser)
 
@@ -139,8 +141,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     process.add_argument(
         "--stages",
-        default="sync,triangulate,filter,fit,ik",
-        help="comma-separated stages to run, in pipeline order",
+        default=",".join(STAGES.names),
+        help="comma-separated stages to run, in pipeline order: "
+        + "; ".join(f"{stage.name} ({stage.summary})" for stage in STAGES),
+    )
+    process.add_argument(
+        "--status",
+        action="store_true",
+        help="run nothing: print each stage's result as fresh, stale (its inputs or settings "
+        "changed) or missing",
     )
     process.add_argument(
         "--keep-sync",
@@ -372,6 +381,8 @@ def _process(args: argparse.Namespace) -> int:
     from pipeline.process import describe, parse_stages, process_session
 
     stages = parse_stages(args.stages)
+    if args.status:
+        return _process_status(args.session)
     batch = len(args.session) > 1
     failed = []
     for path in args.session:
@@ -411,6 +422,20 @@ def _process(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return EXIT_BAD_INPUT if failed else EXIT_OK
+
+
+def _process_status(sessions: list[str]) -> int:
+    """The staleness report on stdout: ``SESSION: stage status`` per stage (the session's name
+    alone for one session)."""
+    from pipeline.data.capture import load_capture
+    from pipeline.process import status_lines
+
+    for path in sessions:
+        capture = load_capture(path)
+        prefix = f"{path}: " if len(sessions) > 1 else ""
+        for line in status_lines(capture):
+            print(prefix + line)
+    return EXIT_OK
 
 
 def _print_error(command: str, error: InputError) -> None:

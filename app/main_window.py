@@ -38,10 +38,11 @@ from app import dialogs, pipeline_actions
 from app.document import SessionDocument, recovery_available
 from app.jobs import JobRunner
 from app.overlays import overlay_for, video_frame_of
-from app.pipeline_actions import STAGE_ACTIONS, ActionResult
+from app.pipeline_actions import ActionResult, stage_actions
 from app.session_data import SessionData
 from pipeline.core.errors import InputError
 from pipeline.data.capture import Capture
+from pipeline.stages import Freshness
 from widgets.camera_view import CameraGrid
 from widgets.frame_source import FrameSource
 from widgets.playback import Playback
@@ -56,7 +57,7 @@ AUTOSAVE_INTERVAL_MS = 30_000
 #: The fingering is read again this long after the MIDI offset last changed.
 FINGERING_DELAY_MS = 200
 MAX_RECENT = 8
-STATUS_MARKS = {"fresh": "✓", "stale": "stale", "missing": "–"}
+STATUS_MARKS = {Freshness.FRESH: "✓", Freshness.STALE: "stale", Freshness.MISSING: "–"}
 
 
 class MainWindow(QMainWindow):
@@ -196,9 +197,11 @@ class MainWindow(QMainWindow):
         self.sync_action = self._action("&Auto-sync", self.run_sync, "Ctrl+Shift+S")
         self.detect_action = self._action("&Detect Keypoints…", self.run_detect)
         self.import_keypoints_action = self._action("Import &Keypoints…", self.run_import_keypoints)
+        # The registry's stages, by stage name: their menu text and their action.
+        self.stage_menus = {stage: menu for menu, stage in stage_actions().items()}
         self.stage_actions = {
-            name: self._action(f"&{name}", lambda s=stage: self.run_stage(s))
-            for name, stage in STAGE_ACTIONS.items()
+            stage: self._action(f"&{menu}", lambda s=stage: self.run_stage(s))
+            for stage, menu in self.stage_menus.items()
         }
         self.evaluate_action = self._action("&Evaluate", self.run_evaluate, "Ctrl+E")
         self.run_all_action = self._action("&Run All", self.run_all, "Ctrl+R")
@@ -722,15 +725,8 @@ class MainWindow(QMainWindow):
             self.scene3d.set_hand_style(style)
 
     def _mark_ik_corrections(self) -> None:
-        from pipeline.data.results import result_path
-
-        try:
-            with np.load(result_path(self.document.root, "ik"), allow_pickle=False) as data:
-                corrected = np.asarray(data["corrected"]) if "corrected" in data.files else None
-        except (OSError, ValueError):
-            corrected = None
-        if corrected is not None and corrected.ndim >= 1:
-            per_frame = corrected.reshape(len(corrected), -1).sum(axis=1)
+        per_frame = self.data.ik_corrections()
+        if per_frame is not None:
             frames = np.flatnonzero(per_frame)
             self.timeline.set_markers("IK corrections", frames, per_frame[frames])
 
@@ -786,11 +782,9 @@ class MainWindow(QMainWindow):
         self.stage_label.setText(
             "  ".join(f"{stage} {STATUS_MARKS[status]}" for stage, status in statuses.items())
         )
-        for name, stage in STAGE_ACTIONS.items():
-            status = statuses[stage]
-            self.stage_actions[name].setText(
-                f"&{name}" + ("  (stale)" if status == "stale" else "")
-            )
+        for stage, action in self.stage_actions.items():
+            stale = statuses.get(stage) == Freshness.STALE
+            action.setText(f"&{self.stage_menus[stage]}" + ("  (stale)" if stale else ""))
 
     # ------------------------------------------------------------------------------------------
     # Edits from the views
@@ -859,7 +853,7 @@ class MainWindow(QMainWindow):
         self._start("Auto-sync", pipeline_actions.sync)
 
     def run_stage(self, stage: str, keep_sync: bool = False) -> None:
-        name = next(name for name, s in STAGE_ACTIONS.items() if s == stage)
+        name = self.stage_menus[stage]
         self._start(
             name,
             pipeline_actions.stages,

@@ -17,20 +17,17 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.core.atomic import atomic_write_text
-from pipeline.core.errors import InputError
 from pipeline.core.progress import Progress
 from pipeline.data.capture import Capture
+from pipeline.data.layout import EVALUATION_FILE, results_file
 from pipeline.data.session import SyncOffsets
 
-EVALUATION_FILE = "evaluation.json"
 
-# Menu entries: action name -> the stage it runs ("" for actions that are not a single stage).
-STAGE_ACTIONS = {
-    "Triangulate": "triangulate",
-    "Filter": "filter",
-    "Fit Hands": "fit",
-    "Refine with MIDI (IK)": "ik",
-}
+def stage_actions() -> dict[str, str]:
+    """The Pipeline menu's stage entries: menu text -> the stage it runs (the registry's)."""
+    from pipeline.stages import STAGES
+
+    return {stage.menu: stage.name for stage in STAGES if stage.menu}
 
 
 @dataclass(frozen=True)
@@ -61,38 +58,16 @@ class ActionResult:
 
 def sync(capture: Capture, progress: Progress) -> ActionResult:
     """Auto-sync from the videos' audio; the offsets found come back to be applied."""
-    from pipeline.reconstruction.sync import sync_session, synced_offsets, write_sync_result
+    from pipeline.stages import run_sync
 
-    session = capture.session
-    if not any(session.video_path(camera) for camera in session.cameras):
-        raise InputError(session.json_path, "no videos: there is no audio to sync from")
-    result = sync_session(capture, progress=progress)
-    write_sync_result(session.root, result)
-    _record_sync(capture)
-    offsets = synced_offsets(result, session.sync)
-    lines = [_sync_line(result)] + [
-        f"{name}: {camera.offset_frames:+.2f} frames ({camera.method}, confidence "
-        f"{camera.confidence:.2f}{', ' + camera.reason if camera.reason else ''})"
-        for name, camera in result.cameras.items()
-    ]
-    return ActionResult(tuple(lines), offsets=offsets, results_changed=True)
+    run = run_sync(capture, progress)
+    return ActionResult(_sync_lines(run), offsets=run.offsets, results_changed=True)
 
 
-def _record_sync(capture: Capture) -> None:
-    """Record what the sync result was computed from (so that it shows as up to date)."""
-    from pipeline.data.results import write_record
-    from pipeline.process import stage_inputs, stage_parameters
-
-    inputs = stage_inputs(capture, "sync")
-    write_record(capture.session.root, "sync", inputs, stage_parameters(capture, "sync"))
-
-
-def _sync_line(result) -> str:
-    midi = result.midi
-    text = f"Auto-sync: MIDI offset {midi.offset_s * 1000:+.1f} ms"
-    if midi.method == "kept":
-        return f"{text} kept ({midi.reason})"
-    return f"{text}, {midi.matched_notes} of {midi.midi_notes} notes matched"
+def _sync_lines(run) -> tuple[str, ...]:
+    """The MIDI's line first (for the status bar), then one per camera."""
+    *cameras, midi = run.summary_lines()
+    return (f"Auto-sync: {midi}", *cameras)
 
 
 def stages(
@@ -102,6 +77,7 @@ def stages(
     ``keep_sync``: triangulate even where an offset could not be trusted)."""
     from pipeline.process import describe, process_session
     from pipeline.reconstruction.sync import UnsyncedError
+    from pipeline.stages import Outcome
 
     try:
         outcomes = process_session(
@@ -115,7 +91,7 @@ def stages(
         )
     except UnsyncedError as refused:
         return _refused(refused)
-    ran = any(outcome.status == "ran" for outcome in outcomes)
+    ran = any(outcome.status == Outcome.RAN for outcome in outcomes)
     return ActionResult(tuple(describe(outcomes)), results_changed=ran)
 
 
@@ -138,34 +114,26 @@ def evaluate(capture: Capture, progress: Progress) -> ActionResult:
 def run_all(capture: Capture, keep_sync: bool, progress: Progress) -> ActionResult:
     """Sync (when never synced and there are videos), every stage that is not up to date, and
     the evaluation, in one job (``keep_sync``: see :func:`stages`)."""
-    from pipeline.data.results import result_path
     from pipeline.process import describe, process_session
     from pipeline.reconstruction.evaluation import evaluate_session
-    from pipeline.reconstruction.sync import (
-        UnsyncedError,
-        sync_session,
-        synced_offsets,
-        write_sync_result,
-    )
+    from pipeline.reconstruction.sync import UnsyncedError
+    from pipeline.stages import STAGES, has_videos, run_sync
 
     session = capture.session
     lines: list[str] = []
     offsets = None
-    has_video = any(session.video_path(camera) for camera in session.cameras)
-    if has_video and not result_path(session.root, "sync").is_file():
-        result = sync_session(capture, progress=_part(progress, 0.0, 0.2))
-        write_sync_result(session.root, result)
-        _record_sync(capture)
-        offsets = synced_offsets(result, session.sync)
+    if has_videos(capture) and not STAGES["sync"].result_path(session.root).is_file():
+        run = run_sync(capture, progress.part(0.0, 0.2))
+        offsets = run.offsets
         session.sync = copy.deepcopy(offsets)
-        lines.append(_sync_line(result))
-    stages = ["triangulate", "filter", "fit", "ik"]
+        lines += _sync_lines(run)
+    stages = [name for name in STAGES.names if name != "sync"]
     try:
         outcomes = process_session(
             session.root,
             stages,
             keep_sync=keep_sync,
-            progress=_part(progress, 0.2, 0.95),
+            progress=progress.part(0.2, 0.95),
             capture=capture,
             lock=False,  # the open document holds the session's lock
         )
@@ -184,12 +152,8 @@ def run_all(capture: Capture, keep_sync: bool, progress: Progress) -> ActionResu
     return ActionResult(tuple(lines), offsets=offsets, report=report, results_changed=True)
 
 
-def _part(progress: Progress, start: float, end: float) -> Progress:
-    return Progress(lambda f, message: progress(start + (end - start) * f, message))
-
-
 def write_evaluation(session_root: Path, report: dict[str, Any]) -> Path:
-    path = Path(session_root) / "results" / EVALUATION_FILE
+    path = results_file(session_root, EVALUATION_FILE)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(report, indent=2) + "\n")
     return path

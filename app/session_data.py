@@ -22,8 +22,7 @@ from app.hand_meshes import FittedHandMeshes
 from pipeline.core.errors import InputError
 from pipeline.core.metrics import motion_pressed_keys
 from pipeline.data.keypoints2d import Keypoints2D, load_keypoints2d
-from pipeline.data.results import STAGES, result_path
-from pipeline.process import stage_status
+from pipeline.data.layout import EVALUATION_FILE, TRUE_JOINTS_FILE, ground_truth_file, results_file
 from pipeline.reconstruction.triangulation import (
     DetectionOverrides,
     TimelineDetections,
@@ -32,12 +31,10 @@ from pipeline.reconstruction.triangulation import (
     read_keypoints3d,
     retriangulate_frames,
 )
+from pipeline.stages import STAGES, Freshness
 
 #: Meshes are shown only where the fitted joints' fingertips are the mesh's own, within this.
 MESH_TIP_TOLERANCE_MM = 2.0
-# The motion shown in 3D and used for fingering: the most refined result there is.
-MOTION_STAGES = ("ik", "fit", "filter", "triangulate")
-_MOTION_KEYS = {"ik": "joints", "fit": "joints", "filter": "xyz", "triangulate": "xyz"}
 
 
 @dataclass(frozen=True)
@@ -145,7 +142,7 @@ class SessionData(QObject):
         """``results/keypoints3d.npz`` with the frames re-triangulated since, or ``None``."""
         if not self._triangulation_loaded:
             self._triangulation_loaded = True
-            path = result_path(self.document.root, "triangulate")
+            path = STAGES["triangulate"].result_path(self.document.root)
             if path.is_file():
                 try:
                     self._triangulation = read_keypoints3d(
@@ -203,27 +200,28 @@ class SessionData(QObject):
         return self._motion
 
     def _load_motion(self) -> Motion | None:
-        for stage in MOTION_STAGES:
-            path = result_path(self.document.root, stage)
+        # The motion shown in 3D and used for fingering: the most refined result there is.
+        for stage in STAGES.motion_stages():
+            path = stage.result_path(self.document.root)
             if not path.is_file():
                 continue
             try:
                 with np.load(path, allow_pickle=False) as data:
-                    joints = np.asarray(data[_MOTION_KEYS[stage]], dtype=np.float32)
+                    joints = np.asarray(data[stage.motion_key], dtype=np.float32)
             except (OSError, ValueError, KeyError, EOFError) as error:
                 self.warning.emit(f"{path}: cannot be read ({error})")
                 continue
             if joints.ndim == 4 and joints.shape[1:] == (2, 21, 3):
-                return Motion(joints, motion_pressed_keys(joints), stage)
+                return Motion(joints, motion_pressed_keys(joints), stage.name)
             self.warning.emit(f"{path}: joints of shape {joints.shape}, expected (F, 2, 21, 3)")
         return None
 
     def hand_meshes(self) -> FittedHandMeshes | None:
         """The skinned meshes of the motion, when it is a fit (IK or Fit Hands), else ``None``."""
         motion = self.motion
-        if motion is None or motion.stage not in ("ik", "fit"):
+        if motion is None or not STAGES[motion.stage].hand_model:
             return None
-        path = result_path(self.document.root, motion.stage)
+        path = STAGES[motion.stage].result_path(self.document.root)
         try:
             meshes = FittedHandMeshes.from_result(path)
         except (OSError, ValueError, KeyError, EOFError) as error:
@@ -243,11 +241,25 @@ class SessionData(QObject):
             return None
         return meshes
 
-    def statuses(self) -> dict[str, str]:
-        """Stage -> ``"missing"``, ``"stale"`` or ``"fresh"`` for the document as edited."""
-        statuses = {stage: stage_status(self.document.capture, stage) for stage in STAGES}
-        if self.triangulation_edited and statuses["triangulate"] == "fresh":
-            statuses["triangulate"] = "stale"
+    def ik_corrections(self) -> NDArray[np.int64] | None:
+        """``(F,)``: how many joints IK moved in each frame (``results/ik.npz``'s ``corrected``),
+        or ``None`` without them."""
+        path = STAGES["ik"].result_path(self.document.root)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                corrected = np.asarray(data["corrected"]) if "corrected" in data.files else None
+        except (OSError, ValueError, EOFError):
+            return None
+        if corrected is None or corrected.ndim < 1:
+            return None
+        return corrected.reshape(len(corrected), -1).sum(axis=1).astype(np.int64)
+
+    def statuses(self) -> dict[str, Freshness]:
+        """Every registered stage's :class:`~pipeline.stages.Freshness` for the document as
+        edited (re-triangulated frames make the triangulation on disk stale)."""
+        statuses = STAGES.freshness(self.document.capture)
+        if self.triangulation_edited and statuses["triangulate"] == Freshness.FRESH:
+            statuses["triangulate"] = Freshness.STALE
         return statuses
 
     def sync_result(self):
@@ -255,7 +267,7 @@ class SessionData(QObject):
         ``None``."""
         from pipeline.reconstruction.sync import read_sync_result
 
-        if not result_path(self.document.root, "sync").is_file():
+        if not STAGES["sync"].result_path(self.document.root).is_file():
             return None
         try:
             return read_sync_result(self.document.root)
@@ -264,7 +276,7 @@ class SessionData(QObject):
             return None
 
     def ground_truth_joints(self) -> NDArray[np.float32] | None:
-        path = self.document.session.ground_truth_dir / "joints3d.npz"
+        path = ground_truth_file(self.document.root, TRUE_JOINTS_FILE)
         if not path.is_file():
             return None
         with np.load(path, allow_pickle=False) as data:
@@ -272,7 +284,7 @@ class SessionData(QObject):
 
     def evaluation(self) -> dict[str, Any] | None:
         """The last evaluation written by the Evaluate action (``results/evaluation.json``)."""
-        path = self.document.root / "results" / "evaluation.json"
+        path = results_file(self.document.root, EVALUATION_FILE)
         try:
             return json.loads(path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError):

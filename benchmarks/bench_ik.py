@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys, mpjpe_mm
 from pipeline.core.midi import piano_roll, read_midi
-from pipeline.data.results import result_path
+from pipeline.data.layout import FIT_FILE, results_file
 from pipeline.data.session import load_session
 from pipeline.reconstruction.midi_ik import fit_from_dofs, read_fit, run_ik
 
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(args.session) if args.session else _demo(Path(scratch) / "demo")
         session = load_session(root)
         if args.input == "fit":
-            fit = read_fit(result_path(root, "fit"))
+            fit = read_fit(results_file(root, FIT_FILE))
         else:
             fit = perturbed_fit(root, args.noise, args.seed, args.device)
         with np.load(root / "ground_truth" / "joints3d.npz") as data:

@@ -47,7 +47,7 @@ from PySide6.QtWidgets import QApplication  # noqa: E402
 
 from pipeline.data.capture import Capture, load_capture  # noqa: E402
 from pipeline.data.keypoints2d import load_keypoints2d  # noqa: E402
-from pipeline.data.results import result_path  # noqa: E402
+from pipeline.data.layout import KEYPOINTS3D_FILE, results_file  # noqa: E402
 from pipeline.data.video import VideoReader  # noqa: E402
 from pipeline.reconstruction.triangulation import overrides_from_session  # noqa: E402
 from widgets.camera_view import CameraGrid, DetectionOverlay, overlay_from_results  # noqa: E402
@@ -78,7 +78,7 @@ class SessionFrames:
         if path is not None and path.exists():
             self.keypoints = load_keypoints2d(path, self.cameras)
         self.results = None
-        triangulated = result_path(session.root, "triangulate")
+        triangulated = results_file(session.root, KEYPOINTS3D_FILE)
         if triangulated.exists():
             with np.load(triangulated) as npz:
                 self.results = {key: npz[key] for key in ("xyz", "inliers", "reproj_error")}

@@ -8,8 +8,8 @@ import shutil
 import numpy as np
 
 from pipeline.data.calibration import load_calibration, save_calibration
-from pipeline.data.results import result_path
 from pipeline.data.video import VideoReader, VideoWriter
+from pipeline.stages import STAGES
 from tests.test_cli import assert_one_line_error, run_main
 
 
@@ -32,7 +32,7 @@ def test_keypoints_without_a_camera_of_the_session(small_synthetic_session, tmp_
     _rewrite_keypoints(folder, lambda a: [a.pop(k) for k in ("cam3/xy", "cam3/score")])
     result = run_main("process", str(folder), "--stages", "triangulate")
     assert_one_line_error(result, "keypoints2d.npz", "cam3")
-    assert not result_path(folder, "triangulate").exists()
+    assert not STAGES["triangulate"].result_path(folder).exists()
 
 
 def test_keypoints_of_another_shape(small_synthetic_session, tmp_path):
@@ -64,7 +64,7 @@ def test_a_camera_with_no_detection_at_all_is_reported(small_synthetic_session, 
     result = run_main("process", str(folder), "--stages", "triangulate")
     assert result.returncode == 0, result.stderr
     assert "camera 'cam2' has no detections at all" in result.stderr
-    assert result_path(folder, "triangulate").is_file()
+    assert STAGES["triangulate"].result_path(folder).is_file()
 
 
 def _cut_video(path, frames: int) -> None:
@@ -87,7 +87,7 @@ def test_a_video_shorter_than_its_keypoints_is_reported(small_video_session, tmp
     assert result.returncode == 0, result.stderr
     assert "cam1.mp4: 30 frames, but keypoints2d.npz has" in result.stderr
     assert "detections after that are not used" in result.stderr
-    with np.load(result_path(folder, "triangulate")) as saved:
+    with np.load(STAGES["triangulate"].result_path(folder)) as saved:
         assert np.isfinite(saved["xyz"]).any()
 
 
@@ -100,7 +100,7 @@ def test_a_video_of_another_size_than_its_calibration(small_video_session, tmp_p
     save_calibration(folder / "calibration.toml", type(calibration)(tuple(cameras)))
     result = run_main("process", str(folder), "--stages", "triangulate")
     assert_one_line_error(result, "cam2.mp4", "does not belong to this video")
-    assert not result_path(folder, "triangulate").exists()
+    assert not STAGES["triangulate"].result_path(folder).exists()
 
 
 def _resized(camera):

@@ -44,6 +44,17 @@ class Progress:
     def cancelled(self) -> bool:
         return self._cancelled.is_set()
 
+    def part(self, start: float, end: float, label: str = "") -> Progress:
+        """A sink for the share ``[start, end]`` of this work (fractions of it).
+
+        Its fraction ``f`` reports ``start + (end - start) * f`` here, its messages prefixed
+        with ``label:`` when given. It shares this sink's cancellation both ways.
+        """
+        prefix = f"{label}: " if label else ""
+        share = Progress(lambda f, message: self(start + (end - start) * f, prefix + message))
+        share._cancelled = self._cancelled
+        return share
+
 
 def no_progress() -> Progress:
     """A sink that discards reports and is never cancelled."""

@@ -1,9 +1,10 @@
-"""Where the pipeline stages write their results, and how a later run tells what is stale.
+"""How a later run tells a stage's result is stale: the record beside it.
 
-Every stage writes one result file under ``results/`` and a record ``<stage>.record.json``
-beside it: the parameters it ran with and a fingerprint of each input (files by size and
-modification time; session values by a hash of their JSON). A stage is stale when its record
-is missing or any fingerprint differs from the current one.
+Every stage writes one result file under ``results/`` (names in :mod:`pipeline.data.layout`;
+the stages in :mod:`pipeline.stages`) and a record ``<stage>.record.json`` beside it: the
+parameters it ran with and a fingerprint of each input (files by size and modification time;
+session values by a hash of their JSON). A stage is stale when its record is missing or any
+fingerprint differs from the current one.
 
 Files (arrays float32 unless said; NaN where missing; F frames of the common timeline):
 
@@ -27,24 +28,12 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.core.atomic import atomic_write_text
-
-STAGES = ("sync", "triangulate", "filter", "fit", "ik")
-RESULT_FILES = {
-    "sync": "sync.json",
-    "triangulate": "keypoints3d.npz",
-    "filter": "filtered.npz",
-    "fit": "fit.npz",
-    "ik": "ik.npz",
-}
-
-
-def result_path(session_root: Path, stage: str) -> Path:
-    """The file that ``stage`` writes in a session."""
-    return Path(session_root) / "results" / RESULT_FILES[stage]
+from pipeline.data.layout import results_file
 
 
 def record_path(session_root: Path, stage: str) -> Path:
-    return Path(session_root) / "results" / f"{stage}.record.json"
+    """``SESSION/results/<stage>.record.json``."""
+    return results_file(session_root, f"{stage}.record.json")
 
 
 def file_fingerprint(path: Path) -> str:
@@ -69,18 +58,19 @@ def value_fingerprint(value: Any) -> str:
 def write_record(
     session_root: Path,
     stage: str,
+    result: Path,
     inputs: dict[str, str],
     parameters: dict[str, Any],
     summary: dict[str, Any] | None = None,
 ) -> None:
     """Record what ``stage`` ran on (``inputs``: name -> fingerprint) and with what, and the
-    fingerprint of the result it wrote (call it after the result is in place)."""
+    fingerprint of the ``result`` file it wrote (call it after the result is in place)."""
     record = {
         "stage": stage,
         "inputs": inputs,
         "parameters": _as_json(parameters),
         "summary": summary or {},
-        "output": file_fingerprint(result_path(session_root, stage)),
+        "output": file_fingerprint(result),
     }
     path = record_path(session_root, stage)
     os.makedirs(path.parent, exist_ok=True)
@@ -98,7 +88,11 @@ def read_record(session_root: Path, stage: str) -> dict[str, Any] | None:
 
 
 def is_stale(
-    session_root: Path, stage: str, inputs: dict[str, str], parameters: dict[str, Any]
+    session_root: Path,
+    stage: str,
+    result: Path,
+    inputs: dict[str, str],
+    parameters: dict[str, Any],
 ) -> bool:
     """Whether ``stage`` must run again for these inputs and parameters.
 
@@ -107,7 +101,6 @@ def is_stale(
     written before results had fingerprints are taken at their word.
     """
     record = read_record(session_root, stage)
-    result = result_path(session_root, stage)
     if record is None or not result.exists():
         return True
     if "output" in record and record["output"] != file_fingerprint(result):

@@ -1091,7 +1091,7 @@ def run_detection(
     boxes = dict(initial_boxes or {})
     results = {}
     for i, name in enumerate(names):
-        part = _part(progress, i / len(names), (i + 1) / len(names))
+        part = progress.part(i / len(names), (i + 1) / len(names))
         results[name] = detect_video(
             videos[name],
             model,
@@ -1120,10 +1120,6 @@ def _checked_videos(capture: Capture, names: Sequence[str]) -> dict[str, Path]:
         check_image_size(capture.calibration[name], width, height, path, session.calibration_path)
         videos[name] = path
     return videos
-
-
-def _part(progress: Progress, start: float, end: float) -> Progress:
-    return Progress(lambda fraction, message: progress(start + (end - start) * fraction, message))
 
 
 def write_keypoints2d(

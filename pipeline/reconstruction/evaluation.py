@@ -23,15 +23,25 @@ from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_
 from pipeline.core.midi import Notes, piano_roll
 from pipeline.core.npz_io import read_npz
 from pipeline.data.capture import Capture, load_capture
-from pipeline.data.results import result_path
+from pipeline.data.layout import (
+    FILTERED_FILE,
+    FIT_FILE,
+    IK_FILE,
+    KEYPOINTS3D_FILE,
+    PLANTED_OUTLIERS_FILE,
+    TRUE_JOINTS_FILE,
+    TRUE_SYNC_FILE,
+    ground_truth_file,
+    results_file,
+)
 
 STAGE_JOINTS = {
-    "triangulated": ("triangulate", "xyz"),
-    "filtered": ("filter", "xyz"),
-    "fitted": ("fit", "joints"),
-    "ik": ("ik", "joints"),
+    "triangulated": (KEYPOINTS3D_FILE, "xyz"),
+    "filtered": (FILTERED_FILE, "xyz"),
+    "fitted": (FIT_FILE, "joints"),
+    "ik": (IK_FILE, "joints"),
 }
-"""The contract's MPJPE names, with the stage and array that hold those joints."""
+"""The contract's MPJPE names, with the result file and array that hold those joints."""
 
 
 def evaluate_session(
@@ -45,7 +55,7 @@ def evaluate_session(
     root = capture.session.root
     truth = _ground_truth(root)
     frames = _frame_count(capture, truth)
-    stages = {name: _joints(root, stage, key) for name, (stage, key) in STAGE_JOINTS.items()}
+    stages = {name: _joints(root, file, key) for name, (file, key) in STAGE_JOINTS.items()}
     held = _held_keys(capture, capture.session.sync.midi_offset_s, frames)
     before = _key_press(stages["fitted"], held)
     after = _key_press(stages["ik"], held)
@@ -68,17 +78,16 @@ def evaluate_session(
 
 
 def _ground_truth(root: Path) -> dict[str, Any] | None:
-    folder = root / "ground_truth"
-    if not folder.is_dir():
+    joints_path = ground_truth_file(root, TRUE_JOINTS_FILE)
+    if not joints_path.parent.is_dir():
         return None
-    joints_path = folder / "joints3d.npz"
     joints = _joint_array(joints_path, read_npz(joints_path, ["xyz"])["xyz"], "xyz")
-    sync = _true_sync(folder / "sync.json")
+    sync = _true_sync(ground_truth_file(root, TRUE_SYNC_FILE))
     outliers = None
-    if (folder / "outliers.npz").is_file():
+    outliers_path = ground_truth_file(root, PLANTED_OUTLIERS_FILE)
+    if outliers_path.is_file():
         outliers = {
-            name: np.asarray(array, dtype=bool)
-            for name, array in read_npz(folder / "outliers.npz").items()
+            name: np.asarray(array, dtype=bool) for name, array in read_npz(outliers_path).items()
         }
     return {"joints": joints, "sync": sync, "outliers": outliers}
 
@@ -134,8 +143,8 @@ def _frame_count(capture: Capture, truth) -> int:
             return frames
     if truth is not None:
         return int(truth["joints"].shape[0])
-    for stage, key in reversed(list(STAGE_JOINTS.values())):
-        joints = _joints(session.root, stage, key)
+    for file, key in reversed(list(STAGE_JOINTS.values())):
+        joints = _joints(session.root, file, key)
         if joints is not None:
             return len(joints)
     raise InputError(
@@ -143,8 +152,8 @@ def _frame_count(capture: Capture, truth) -> int:
     )
 
 
-def _joints(root: Path, stage: str, key: str) -> NDArray[np.float64] | None:
-    path = result_path(root, stage)
+def _joints(root: Path, file: str, key: str) -> NDArray[np.float64] | None:
+    path = results_file(root, file)
     if not path.is_file():
         return None
     return _joint_array(path, read_npz(path, [key])[key], key)
@@ -195,7 +204,7 @@ def _outlier_figures(capture: Capture, planted: dict[str, NDArray], frames: int)
     ``round(f + offset_c)`` (with the session's offsets); it is planted when that video frame's
     detection was corrupted.
     """
-    path = result_path(capture.session.root, "triangulate")
+    path = results_file(capture.session.root, KEYPOINTS3D_FILE)
     if not path.is_file():
         return {"planted": None, "rejected": None, "recall": None, "inliers_kept": None}
     inliers = np.asarray(read_npz(path, ["inliers"])["inliers"], dtype=bool)
@@ -205,11 +214,11 @@ def _outlier_figures(capture: Capture, planted: dict[str, NDArray], frames: int)
     scores = {c: np.asarray(scores[f"{c}/score"]) for c in cameras}
     missing = [c for c in cameras if c not in planted]
     if missing:
-        outliers = capture.session.root / "ground_truth" / "outliers.npz"
+        outliers = ground_truth_file(capture.session.root, PLANTED_OUTLIERS_FILE)
         raise InputError(outliers, f"has no array for camera {missing[0]!r}")
     wrong = [c for c in cameras if planted[c].shape != scores[c].shape]
     if wrong:
-        outliers = capture.session.root / "ground_truth" / "outliers.npz"
+        outliers = ground_truth_file(capture.session.root, PLANTED_OUTLIERS_FILE)
         raise InputError(
             outliers,
             f"{wrong[0]!r} must have the shape of its keypoints' scores "

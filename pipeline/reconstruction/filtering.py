@@ -45,7 +45,7 @@ from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.npz_io import read_npz
 from pipeline.core.progress import Progress, no_progress
-from pipeline.data.results import result_path
+from pipeline.data.layout import FILTERED_FILE, KEYPOINTS3D_FILE, results_file
 from pipeline.data.session import load_session
 
 __all__ = [
@@ -122,8 +122,7 @@ class FilterResult:
         return [
             f"Butterworth order {self.order}, cutoff {self.cutoff_hz:g} Hz (zero phase)",
             f"{int(self.spikes.sum())} spikes dropped, {int(self.bridged.sum())} joint-frames "
-            f"bridged"
-            f"(gaps up to {self.max_gap_frames} frames), {missing} left missing",
+            f"bridged (gaps up to {self.max_gap_frames} frames), {missing} left missing",
         ]
 
 
@@ -413,7 +412,7 @@ def run_filter(
     """
     if isinstance(source, (str, os.PathLike)):
         session = load_session(source)
-        xyz = read_joints_npz(result_path(session.root, "triangulate"))
+        xyz = read_joints_npz(results_file(session.root, KEYPOINTS3D_FILE))
         fps = session.fps if fps is None else fps
     else:
         xyz = np.asarray(source)
@@ -458,7 +457,7 @@ def write_filtered(session_root: str | os.PathLike[str], result: FilterResult | 
     xyz = result.xyz if isinstance(result, FilterResult) else np.asarray(result)
     if xyz.ndim != 4 or xyz.shape[1:] != (2, 21, 3):
         raise ValueError(f"xyz must have shape (F, 2, 21, 3), got {xyz.shape}")
-    target = result_path(Path(session_root), "filter")
+    target = results_file(Path(session_root), FILTERED_FILE)
     target.parent.mkdir(parents=True, exist_ok=True)
     arrays = {"xyz": xyz.astype(np.float32)}
     if isinstance(result, FilterResult):

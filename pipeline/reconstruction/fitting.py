@@ -63,7 +63,7 @@ from pipeline.core.hand_template import builtin_hand_params
 from pipeline.core.npz_io import read_npz
 from pipeline.core.progress import Progress, no_progress
 from pipeline.core.rotations import axis_angle_to_matrix
-from pipeline.data.results import result_path
+from pipeline.data.layout import FILTERED_FILE, FIT_FILE, results_file
 from pipeline.data.session import load_session
 from pipeline.reconstruction.filtering import read_joints_npz
 
@@ -777,7 +777,7 @@ def run_fit(
     options = FitOptions() if options is None else options
     progress = no_progress() if progress is None else progress
     if isinstance(source, (str, os.PathLike)):
-        path = result_path(load_session(source).root, "filter")
+        path = results_file(load_session(source).root, FILTERED_FILE)
         source = read_joints_npz(path)
         bridged = _read_bridged(path, source.shape[:3]) if bridged is None else bridged
     xyz = _check_xyz(source)
@@ -917,7 +917,7 @@ def write_fit(session_root: str | os.PathLike[str], result: FitResult) -> Path:
     pathlib.Path
         The file written.
     """
-    target = result_path(Path(session_root), "fit")
+    target = results_file(Path(session_root), FIT_FILE)
     target.parent.mkdir(parents=True, exist_ok=True)
     arrays = {key: np.asarray(getattr(result, key), dtype=np.float32) for key in FIT_ARRAYS}
     with atomic_path(target) as tmp:

@@ -60,7 +60,7 @@ from pipeline.core.piano import (
     project_to_key_top,
 )
 from pipeline.core.progress import Progress, no_progress
-from pipeline.data.results import result_path
+from pipeline.data.layout import IK_FILE, results_file
 
 __all__ = [
     "FIT_KEYS",
@@ -1116,7 +1116,7 @@ def _run(
             problems,
             smooth_lambda=options.smooth_lambda,
             iterations=options.iterations,
-            progress=_part(progress, index / options.passes, (index + 1) / options.passes),
+            progress=progress.part(index / options.passes, (index + 1) / options.passes),
         )
         for problem, x in zip(problems, solved, strict=True):
             _apply(state, problem, models.index(problem.model), x)
@@ -1231,11 +1231,6 @@ def _result(
     )
 
 
-def _part(progress: Progress, start: float, end: float) -> Progress:
-    """A progress sink that maps [0, 1] onto [start, end] of ``progress``."""
-    return Progress(lambda fraction, message: progress(start + (end - start) * fraction, message))
-
-
 def write_ik(session_root: str | os.PathLike[str], result: IKResult) -> Path:
     """Write ``results/ik.npz`` atomically; returns its path.
 
@@ -1243,7 +1238,7 @@ def write_ik(session_root: str | os.PathLike[str], result: IKResult) -> Path:
     ``corrected`` (F,) bool and ``targets`` (F, 2, 5, 3) float32, NaN where a fingertip had no
     target.
     """
-    path = result_path(Path(session_root), "ik")
+    path = results_file(Path(session_root), IK_FILE)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         np.savez(tmp, **result.arrays())

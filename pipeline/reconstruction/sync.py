@@ -60,7 +60,7 @@ from pipeline.core.errors import InputError
 from pipeline.core.midi import Notes
 from pipeline.core.progress import Progress, no_progress
 from pipeline.data.capture import Capture
-from pipeline.data.results import result_path
+from pipeline.data.layout import SYNC_FILE, results_file
 from pipeline.data.session import SyncOffsets
 from pipeline.data.video import probe_video, read_audio
 
@@ -451,6 +451,31 @@ class SyncResult:
             "cameras": {name: _camera_to_json(c) for name, c in self.cameras.items()},
             "midi": _midi_to_json(self.midi),
         }
+
+    def summary_lines(self) -> list[str]:
+        """What sync found, for a terminal or the app's log: one line per camera, then the MIDI."""
+        lines = [_camera_line(name, camera) for name, camera in self.cameras.items()]
+        midi = self.midi
+        text = f"MIDI offset {midi.offset_s * 1000:+.1f} ms"
+        if midi.method == Method.KEPT:
+            text += f", kept the session's ({midi.reason})"
+        else:
+            text += f", {midi.matched_notes} of {midi.midi_notes} notes matched within 16 ms"
+        return [*lines, text]
+
+
+def _camera_line(name: str, camera: CameraSync) -> str:
+    text = f"{name}: {camera.offset_frames:+.3f} frames, {camera.method}"
+    if not camera.synced:
+        return text + f": NOT SYNCED, the session's offset stays ({camera.reason})"
+    text += f", confidence {camera.confidence:.2f}"
+    others = ", ".join(
+        f"{e.source} {e.offset_frames:+.2f}" + ("" if e.trusted else " untrusted")
+        for e in camera.estimates
+        if e.source != camera.method and e.offset_frames is not None
+    )
+    text += f" ({others})" if others else ""
+    return text + (f"; {camera.reason}" if camera.reason else "")
 
 
 def synced_offsets(result: SyncResult, current: SyncOffsets) -> SyncOffsets:
@@ -1858,7 +1883,7 @@ def _pick_pitches(
 
 def write_sync_result(session_root: str | os.PathLike[str], result: SyncResult) -> Path:
     """Write ``results/sync.json`` atomically (creating ``results/``); returns the file."""
-    path = result_path(Path(session_root), "sync")
+    path = results_file(Path(session_root), SYNC_FILE)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(result.to_json_dict(), allow_nan=False, separators=(",", ":"))
     atomic_write_text(path, text + "\n")
@@ -1873,7 +1898,7 @@ def read_sync_result(session_root: str | os.PathLike[str]) -> SyncResult:
     InputError
         Naming the file when it is missing, not JSON, or not a sync result this program reads.
     """
-    path = result_path(Path(session_root), "sync")
+    path = results_file(Path(session_root), SYNC_FILE)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

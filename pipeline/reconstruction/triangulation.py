@@ -64,7 +64,7 @@ from pipeline.data.keypoints2d import (
     timing_uncertainty_px,
     trim_to_videos,
 )
-from pipeline.data.results import result_path
+from pipeline.data.layout import KEYPOINTS3D_FILE, results_file
 from pipeline.data.session import Session
 
 __all__ = [
@@ -160,6 +160,18 @@ class TriangulationResult:
     parameters: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+
+    def summary_lines(self) -> list[str]:
+        """What the stage did, for a terminal: the shares triangulated and kept, the warnings."""
+        detected = np.isfinite(self.reproj_error)
+        inlier_error = np.where(self.inliers, self.reproj_error, np.nan)
+        median = np.nanmedian(inlier_error) if np.isfinite(inlier_error).any() else np.nan
+        return [
+            f"{np.isfinite(self.xyz[..., 0]).mean():.1%} of joints triangulated, "
+            f"{self.inliers[detected].mean():.1%} of detections used as inliers, median "
+            f"reprojection error {median:.2f} px",
+            *self.warnings,
+        ]
 
 
 @dataclass(frozen=True)
@@ -435,7 +447,7 @@ def write_keypoints3d(session_root: str | os.PathLike[str], result: Triangulatio
     (C, F, 2, 21), and beyond the contract ``threshold_px`` (C,) (so that frames triangulated
     again later use the same thresholds). The ``results`` folder is made if needed.
     """
-    target = result_path(Path(session_root), "triangulate")
+    target = results_file(Path(session_root), KEYPOINTS3D_FILE)
     target.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(target, suffix=".npz") as tmp:
         np.savez_compressed(
@@ -462,7 +474,7 @@ def read_keypoints3d(
         the calibration's cameras.
     """
     cameras = [camera.name for camera in calibration]
-    path = result_path(Path(session_root), "triangulate")
+    path = results_file(Path(session_root), KEYPOINTS3D_FILE)
     if not path.is_file():
         raise InputError(path, "does not exist (run the triangulate stage first)")
     arrays = read_npz(path)

@@ -142,7 +142,7 @@ def write_demo_session(
         hands=hands,
         betas=betas,
         hand_scale=_hand_scale(betas),
-        progress=_part(progress, 0.02, 0.3),
+        progress=progress.part(0.02, 0.3),
     )
     # The notes as played (rolled chords, early releases) are the performance's MIDI.
     notes = motion.notes
@@ -375,10 +375,6 @@ def _camera_offsets(names: list[str], rng: np.random.Generator) -> dict[str, flo
     return offsets
 
 
-def _part(progress: Progress, start: float, end: float) -> Progress:
-    return Progress(lambda fraction, message: progress(start + (end - start) * fraction, message))
-
-
 # ----------------------------------------------------------------------------------------------
 # Writing
 
@@ -430,7 +426,7 @@ def _write_all(
             audio,
             options,
             make_renderer,
-            _part(progress, 0.35, 0.99),
+            progress.part(0.35, 0.99),
         )
     _write_session_json(folder, calibration.names, offsets, midi_offset_s, with_video, options)
 

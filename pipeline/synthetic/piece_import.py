@@ -33,7 +33,8 @@ from pipeline.core.rotations import matrix_to_axis_angle
 from pipeline.data.calibration import save_calibration
 from pipeline.data.capture import load_capture
 from pipeline.data.dataset import DatasetPiece, read_piece
-from pipeline.data.results import result_path, write_record
+from pipeline.data.layout import FIT_FILE, results_file
+from pipeline.data.results import write_record
 from pipeline.data.session import FILENAME, Session, SyncOffsets, save_session
 from pipeline.synthetic.cameras import camera_names, synthetic_calibration
 
@@ -110,17 +111,19 @@ def _write_fit(piece: DatasetPiece, folder: Path) -> None:
         "betas": np.stack([left.shape, right.shape]).astype(np.float32),
         "fitted": np.isfinite(piece.joints).all(axis=(2, 3)),
     }
-    target = result_path(folder, "fit")
+    target = results_file(folder, FIT_FILE)
     target.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(target, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **arrays)
-    from pipeline.process import stage_inputs, stage_parameters
+    from pipeline.stages import STAGES
 
     capture = load_capture(folder / FILENAME)
+    fit = STAGES["fit"]
     write_record(
         folder,
-        "fit",
-        stage_inputs(capture, "fit"),
-        stage_parameters(capture, "fit"),
+        fit.name,
+        target,
+        fit.inputs(capture),
+        fit.parameters(capture),
         {"imported_from": str(piece.folder)},
     )

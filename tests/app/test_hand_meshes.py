@@ -8,14 +8,14 @@ import pytest
 from app import hand_meshes
 from app.hand_meshes import FittedHandMeshes
 from pipeline.core.hand_model import HandModel
-from pipeline.data.results import result_path
+from pipeline.stages import STAGES
 
 TIPS = [4, 8, 12, 16, 20]
 
 
 @pytest.fixture(scope="module")
 def fit_path(processed_synthetic_session):
-    return result_path(processed_synthetic_session, "ik")
+    return STAGES["ik"].result_path(processed_synthetic_session)
 
 
 def test_the_meshes_wear_the_fitted_joints(fit_path):

@@ -10,66 +10,19 @@ import pytest
 
 pytest.importorskip("pytestqt")
 
-from PySide6.QtCore import QSettings, Qt
+from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QMessageBox
 
 from app.document import autosave_path
 from app.main_window import MainWindow
 from pipeline.core.errors import InputError
 from pipeline.data.capture import load_capture
-from pipeline.data.results import result_path
+from pipeline.stages import STAGES
 from tests.sessions import write_minimal_session
 from tests.test_cli import run_main
 from widgets.session_summary import SessionSummary
 
 JOB_TIMEOUT_MS = 120_000
-
-
-@pytest.fixture
-def settings(tmp_path):
-    return QSettings(str(tmp_path / "settings.ini"), QSettings.Format.IniFormat)
-
-
-@pytest.fixture
-def no_dialogs(monkeypatch):
-    """Record message boxes instead of showing them (a test cannot click them)."""
-    shown = []
-    for name in ("warning", "information"):
-        monkeypatch.setattr(QMessageBox, name, lambda *args, n=name: shown.append((n, args[2])))
-
-    def question(*args, **kwargs):
-        shown.append(("question", args[2]))
-        return QMessageBox.StandardButton.Discard
-
-    monkeypatch.setattr(QMessageBox, "question", question)
-    return shown
-
-
-@pytest.fixture
-def window_on(qtbot, settings, no_dialogs):
-    """Open a main window on a session folder; closes it (and its 3D view) afterwards."""
-    windows = []
-
-    def open_window(folder):
-        window = MainWindow(load_capture(folder), settings=settings)
-        qtbot.addWidget(window)
-        window.show()
-        qtbot.waitExposed(window)
-        windows.append(window)
-        return window
-
-    yield open_window
-    for window in windows:
-        if window.document is not None:
-            window.document.undo_stack.setClean()  # no "save changes?" question
-        window.close()
-
-
-@pytest.fixture
-def processed_copy(processed_synthetic_session, tmp_path):
-    folder = tmp_path / "session"
-    shutil.copytree(processed_synthetic_session, folder)
-    return folder
 
 
 def run_action(qtbot, window, action) -> list:
@@ -198,7 +151,7 @@ def test_a_fit_of_another_hand_model_is_shown_as_skeletons(window_on, processed_
     # As a dataset piece fitted with the official MANO files would be: the built-in model's
     # mesh does not wear its joints.
     for stage in ("fit", "ik"):
-        path = result_path(processed_copy, stage)
+        path = STAGES[stage].result_path(processed_copy)
         with np.load(path) as saved:
             arrays = {key: saved[key] for key in saved.files}
         arrays["joints"] = arrays["joints"] + np.float32(0.01)
@@ -221,7 +174,7 @@ def test_an_offset_edit_is_undoable_and_makes_triangulation_stale(window_on, pro
     assert window.document.offsets.camera_offsets["cam2"] == 1.5
     assert window.windowTitle().split(" — ")[0].endswith("*")
     assert "triangulate stale" in window.stage_label.text()
-    assert "stale" in window.stage_actions["Triangulate"].text()
+    assert "stale" in window.stage_actions["triangulate"].text()
     window.undo_action.trigger()
     assert window.document.offsets.camera_offsets["cam2"] == original
     assert window.sync_panel.camera_offset("cam2") == original
@@ -288,15 +241,13 @@ def test_recovery_after_a_crash(qtbot, settings, no_dialogs, monkeypatch, proces
 # Jobs
 
 
-@pytest.mark.parametrize("name", ["Triangulate", "Filter", "Fit Hands", "Refine with MIDI (IK)"])
-def test_each_stage_action_runs_to_completion(window_on, qtbot, processed_copy, name):
+@pytest.mark.parametrize("stage", ["triangulate", "filter", "fit", "ik"])
+def test_each_stage_action_runs_to_completion(window_on, qtbot, processed_copy, stage):
     window = window_on(processed_copy)
-    stage = {"Triangulate": "triangulate", "Filter": "filter", "Fit Hands": "fit",
-             "Refine with MIDI (IK)": "ik"}[name]  # fmt: skip
-    before = result_path(processed_copy, stage).stat().st_mtime_ns
-    _, status, message = run_action(qtbot, window, window.stage_actions[name])
+    before = STAGES[stage].result_path(processed_copy).stat().st_mtime_ns
+    _, status, message = run_action(qtbot, window, window.stage_actions[stage])
     assert status == "done", message
-    assert result_path(processed_copy, stage).stat().st_mtime_ns > before
+    assert STAGES[stage].result_path(processed_copy).stat().st_mtime_ns > before
     assert f"{stage} ✓" in window.stage_label.text()
     assert not window.progress_bar.isVisible()
 
@@ -345,8 +296,8 @@ def test_run_all_asks_before_triangulating_an_unsynced_camera(
     with qtbot.waitSignal(window.jobs.finished, timeout=JOB_TIMEOUT_MS):
         window.run_all_action.trigger()
     assert len(asked) == 1 and "cam3: the session's offset is" in asked[0]
-    assert not result_path(folder, "triangulate").exists()
-    qtbot.waitUntil(lambda: result_path(folder, "ik").exists(), timeout=JOB_TIMEOUT_MS)
+    assert not STAGES["triangulate"].result_path(folder).exists()
+    qtbot.waitUntil(lambda: STAGES["ik"].result_path(folder).exists(), timeout=JOB_TIMEOUT_MS)
     qtbot.waitUntil(lambda: not window.jobs.busy, timeout=JOB_TIMEOUT_MS)
     assert len(asked) == 1
 
@@ -360,16 +311,14 @@ def test_a_cancelled_job_writes_nothing(window_on, qtbot, small_synthetic_sessio
         assert window.cancel_button.isVisible()
         window.cancel_action.trigger()
     assert blocker.args[1] == "cancelled"
-    assert not result_path(folder, "ik").exists()
+    assert not STAGES["ik"].result_path(folder).exists()
     assert not window.cancel_button.isVisible()
     # the session stays usable: the same job runs again
-    _, status, _ = run_action(qtbot, window, window.stage_actions["Triangulate"])
+    _, status, _ = run_action(qtbot, window, window.stage_actions["triangulate"])
     assert status == "done"
 
 
-@pytest.mark.parametrize(
-    "name", ["Triangulate", "Filter", "Fit Hands", "Refine with MIDI (IK)", "Evaluate", "Run All"]
-)
+@pytest.mark.parametrize("name", ["triangulate", "filter", "fit", "ik", "Evaluate", "Run All"])
 def test_each_job_action_can_be_cancelled(window_on, qtbot, processed_copy, name):
     window = window_on(processed_copy)
     actions = {**window.stage_actions, "Evaluate": window.evaluate_action,
@@ -537,7 +486,9 @@ def test_auto_sync_finds_the_offsets_and_is_one_undo(
         assert abs(found.camera_offsets[camera] - offset) < 0.5
     # 1.5 s hold too few notes to place the MIDI: it keeps its offset and says why
     assert found.midi_offset_s == 0.0
-    assert "kept (too few audio onsets match the MIDI" in window.log_view.toPlainText()
+    assert (
+        "kept the session's (too few audio onsets match the MIDI" in window.log_view.toPlainText()
+    )
     assert window.sync_panel.camera_offset("cam1") == found.camera_offsets["cam1"]
     assert window.document.undo_stack.undoText() == "Auto-sync"
     window.undo_action.trigger()
@@ -546,8 +497,8 @@ def test_auto_sync_finds_the_offsets_and_is_one_undo(
 
 def test_a_failing_job_is_one_line(window_on, qtbot, processed_copy, no_dialogs):
     window = window_on(processed_copy)
-    result_path(processed_copy, "fit").unlink()
-    _, status, message = run_action(qtbot, window, window.stage_actions["Refine with MIDI (IK)"])
+    STAGES["fit"].result_path(processed_copy).unlink()
+    _, status, message = run_action(qtbot, window, window.stage_actions["ik"])
     assert status == "failed"
     assert "fit.npz" in message and "\n" not in message
     assert no_dialogs[-1][0] == "warning"

@@ -13,8 +13,8 @@ import pytest
 
 from pipeline.core.errors import InputError
 from pipeline.core.npz_io import read_npz
-from pipeline.data.results import result_path
 from pipeline.process import process_session
+from pipeline.stages import STAGES
 from tests.test_cli import assert_one_line_error, run_main
 
 
@@ -72,7 +72,7 @@ def processed(processed_synthetic_session, tmp_path):
 
 
 def test_a_truncated_result_is_stale_and_made_again(processed):
-    path = result_path(processed, "triangulate")
+    path = STAGES["triangulate"].result_path(processed)
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     outcomes = process_session(processed)
     status = {o.stage: o.status for o in outcomes}
@@ -81,7 +81,7 @@ def test_a_truncated_result_is_stale_and_made_again(processed):
 
 
 def test_a_damaged_result_read_by_a_later_stage_alone_is_one_line(processed):
-    path = result_path(processed, "filter")
+    path = STAGES["filter"].result_path(processed)
     path.write_bytes(b"PK\x03\x04 not really")
     result = run_main("process", str(processed), "--stages", "fit", "--force")
     assert_one_line_error(result, "filtered.npz", "is not an .npz file")
@@ -108,7 +108,7 @@ def test_evaluate_checks_its_inputs(processed, damage, fragment):
 
 
 def test_evaluate_refuses_a_result_without_inliers(processed):
-    path = result_path(processed, "triangulate")
+    path = STAGES["triangulate"].result_path(processed)
     arrays = read_npz(path)
     del arrays["inliers"]
     np.savez(path, **arrays)

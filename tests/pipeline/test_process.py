@@ -9,13 +9,13 @@ import pytest
 
 from pipeline.core.errors import InputError
 from pipeline.core.midi import Notes, write_midi
-from pipeline.data.results import result_path
 from pipeline.process import parse_stages, process_session
 from pipeline.reconstruction.evaluation import evaluate_session
 from pipeline.reconstruction.sync import UnsyncedError
+from pipeline.stages import STAGES
 from tests.test_cli import run_main
 
-STAGES = ["triangulate", "filter", "fit", "ik"]
+AFTER_SYNC = ["triangulate", "filter", "fit", "ik"]
 
 
 @pytest.fixture(scope="module")
@@ -28,11 +28,11 @@ def processed(small_synthetic_session, tmp_path_factory):
 
 def test_every_stage_runs_and_writes_its_result(processed):
     session, outcomes = processed
-    assert [o.stage for o in outcomes] == ["sync", *STAGES]
+    assert [o.stage for o in outcomes] == ["sync", *AFTER_SYNC]
     assert outcomes[0].status == "kept"  # keypoints only: no audio to sync from
     assert all(o.status == "ran" for o in outcomes[1:])
-    for stage in STAGES:
-        assert result_path(session, stage).is_file()
+    for stage in AFTER_SYNC:
+        assert STAGES[stage].result_path(session).is_file()
 
 
 def assert_meets_the_targets(report, max_triangulated_mm, max_ik_mm, min_f1):
@@ -61,7 +61,7 @@ def test_a_noisy_session_meets_its_targets(tmp_path):
 
 def test_a_second_run_skips_what_is_up_to_date(processed):
     session, _ = processed
-    outcomes = process_session(session, STAGES)
+    outcomes = process_session(session, AFTER_SYNC)
     assert [o.status for o in outcomes] == ["up to date"] * 4
 
 
@@ -119,8 +119,8 @@ def test_a_batch_goes_on_past_a_session_it_cannot_process(small_synthetic_sessio
     assert sum("performance.mid: not a MIDI file" in line for line in lines) == 1
     assert f"process {good}: triangulate: ran" in result.stderr
     assert lines[-1] == f"main.py process: 1 of 2 sessions processed; not processed: {bad}"
-    assert result_path(good, "triangulate").is_file()
-    assert not result_path(bad, "triangulate").exists()
+    assert STAGES["triangulate"].result_path(good).is_file()
+    assert not STAGES["triangulate"].result_path(bad).exists()
 
 
 def test_stage_status_follows_the_edited_capture(processed, tmp_path):
@@ -134,8 +134,8 @@ def test_stage_status_follows_the_edited_capture(processed, tmp_path):
     folder = tmp_path / "copy"
     shutil.copytree(session, folder)
     capture = load_capture(folder)
-    assert {stage: stage_status(capture, stage) for stage in STAGES} == dict.fromkeys(
-        STAGES, "fresh"
+    assert {stage: stage_status(capture, stage) for stage in AFTER_SYNC} == dict.fromkeys(
+        AFTER_SYNC, "fresh"
     )
     edited = dataclasses.replace(capture, session=copying.deepcopy(capture.session))
     edited.session.sync.midi_offset_s += 0.05
@@ -159,7 +159,7 @@ def test_a_missing_result_has_status_missing(small_synthetic_session):
     from pipeline.process import stage_status
 
     capture = load_capture(small_synthetic_session)
-    assert not result_path(small_synthetic_session, "fit").exists()
+    assert not STAGES["fit"].result_path(small_synthetic_session).exists()
     assert stage_status(capture, "fit") == "missing"
 
 
@@ -200,7 +200,7 @@ def test_process_refuses_an_unsynced_camera_with_one_line_and_keeps_it_on_reques
         assert source in camera
     # 1.5 s hold too few notes for the MIDI offset: it is the only other line.
     assert all(line is camera or "the MIDI offset is not synced" in line for line in errors)
-    assert not result_path(deaf_camera_session, "triangulate").exists()
+    assert not STAGES["triangulate"].result_path(deaf_camera_session).exists()
     # The other cameras were synced and saved; the sync result says what failed.
     saved = json.loads((deaf_camera_session / "session.json").read_text(encoding="utf-8"))
     truth = json.loads((deaf_camera_session / "ground_truth" / "sync.json").read_text())
@@ -212,7 +212,7 @@ def test_process_refuses_an_unsynced_camera_with_one_line_and_keeps_it_on_reques
     assert again.returncode == 2 and "sync: up to date" in again.stderr
     kept = run_main("process", str(deaf_camera_session), "--keep-sync")
     assert kept.returncode == 0, kept.stderr
-    assert result_path(deaf_camera_session, "ik").is_file()
+    assert STAGES["ik"].result_path(deaf_camera_session).is_file()
 
 
 def test_a_session_without_video_whose_offset_contradicts_its_keypoints_is_refused(

@@ -78,7 +78,8 @@ class _Marker:
 def test_arbitrary_classes_are_refused(tmp_path):
     path = tmp_path / "obj.pkl"
     path.write_bytes(pickle.dumps({"a": [_Marker()]}))
-    with pytest.raises(InputError, match=r"it asks for tests\.pipeline\.core\.test_safe_pickle\._Marker"):
+    asked = r"it asks for tests\.pipeline\.core\.test_safe_pickle\._Marker"
+    with pytest.raises(InputError, match=asked):
         safe_load(path)
     with pytest.raises(InputError, match="_Marker"):
         safe_loads(pickle.dumps(np.array([_Marker()], dtype=object)))

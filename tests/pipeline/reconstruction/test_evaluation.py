@@ -8,14 +8,9 @@ import shutil
 import numpy as np
 import pytest
 
-from pipeline.data.results import (
-    file_fingerprint,
-    is_stale,
-    result_path,
-    value_fingerprint,
-    write_record,
-)
+from pipeline.data.results import file_fingerprint, is_stale, value_fingerprint, write_record
 from pipeline.reconstruction.evaluation import evaluate_session
+from pipeline.stages import STAGES
 from tests.test_cli import run_main
 
 CONTRACT_KEYS = {
@@ -61,8 +56,8 @@ def test_stage_results_are_scored_against_the_truth(session):
     truth = np.load(session / "ground_truth" / "joints3d.npz")["xyz"]
     (session / "results").mkdir()
     noisy = truth + np.random.default_rng(0).normal(0, 0.002, truth.shape).astype(np.float32)
-    np.savez(result_path(session, "fit"), joints=noisy)
-    np.savez(result_path(session, "ik"), joints=truth)
+    np.savez(STAGES["fit"].result_path(session), joints=noisy)
+    np.savez(STAGES["ik"].result_path(session), joints=truth)
     report = evaluate_session(session)
     # The mean of |N(0, 2 mm)| in 3D is about 3.2 mm.
     assert report["mpjpe_mm"]["fitted"] == pytest.approx(3.19, abs=0.15)
@@ -85,7 +80,7 @@ def test_outlier_figures_follow_the_inlier_masks(session):
         inliers[c] = (keypoints[f"{name}/score"][source] > 0) & ~planted[name][source]
     (session / "results").mkdir()
     np.savez(
-        result_path(session, "triangulate"),
+        STAGES["triangulate"].result_path(session),
         xyz=np.zeros((frames, 2, 21, 3)),
         inliers=inliers,
         reproj_error=np.zeros(inliers.shape),
@@ -130,7 +125,7 @@ def test_without_json_the_command_prints_a_table(processed_synthetic_session):
 
 def test_a_corrupt_result_is_one_line(session):
     (session / "results").mkdir()
-    result_path(session, "fit").write_bytes(b"not an npz")
+    STAGES["fit"].result_path(session).write_bytes(b"not an npz")
     result = run_main("evaluate", str(session), "--json")
     assert result.returncode == 2 and "fit.npz" in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
@@ -140,10 +135,10 @@ def test_a_damaged_record_is_stale_not_a_crash(tmp_path):
     from pipeline.data.results import record_path
 
     (tmp_path / "results").mkdir()
-    result_path(tmp_path, "filter").write_bytes(b"x")
+    STAGES["filter"].result_path(tmp_path).write_bytes(b"x")
     for damage in (b"\xff\xfe not utf-8", b"[1, 2]", b"[" * 100_000, b"{"):
         record_path(tmp_path, "filter").write_bytes(damage)
-        assert is_stale(tmp_path, "filter", {}, {})
+        assert is_stale(tmp_path, "filter", STAGES["filter"].result_path(tmp_path), {}, {})
 
 
 def test_records_tell_what_is_stale(tmp_path):
@@ -151,17 +146,20 @@ def test_records_tell_what_is_stale(tmp_path):
     source = tmp_path / "keypoints2d.npz"
     source.write_bytes(b"a")
     inputs = {"keypoints2d": file_fingerprint(source), "offsets": value_fingerprint({"a": 1})}
-    assert is_stale(tmp_path, "triangulate", inputs, {"threshold_px": 4})
-    result = result_path(tmp_path, "triangulate")
+    result = STAGES["triangulate"].result_path(tmp_path)
+
+    def stale(inputs, parameters) -> bool:
+        return is_stale(tmp_path, "triangulate", result, inputs, parameters)
+
+    assert stale(inputs, {"threshold_px": 4})
     result.write_bytes(b"x" * 100)
-    write_record(tmp_path, "triangulate", inputs, {"threshold_px": 4})
-    assert not is_stale(tmp_path, "triangulate", inputs, {"threshold_px": 4})
+    write_record(tmp_path, "triangulate", result, inputs, {"threshold_px": 4})
+    assert not stale(inputs, {"threshold_px": 4})
     # A damaged result (here truncated) is not up to date, whatever its record says.
     result.write_bytes(b"x" * 50)
-    assert is_stale(tmp_path, "triangulate", inputs, {"threshold_px": 4})
+    assert stale(inputs, {"threshold_px": 4})
     result.write_bytes(b"x" * 100)
-    write_record(tmp_path, "triangulate", inputs, {"threshold_px": 4})
-    assert is_stale(tmp_path, "triangulate", inputs, {"threshold_px": 5})
-    changed = dict(inputs, offsets=value_fingerprint({"a": 2}))
-    assert is_stale(tmp_path, "triangulate", changed, {"threshold_px": 4})
+    write_record(tmp_path, "triangulate", result, inputs, {"threshold_px": 4})
+    assert stale(inputs, {"threshold_px": 5})
+    assert stale(dict(inputs, offsets=value_fingerprint({"a": 2})), {"threshold_px": 4})
     assert file_fingerprint(tmp_path / "nothing") == "missing"

@@ -10,7 +10,6 @@ import pytest
 
 from pipeline.core.errors import InputError
 from pipeline.core.progress import Cancelled, Progress
-from pipeline.data.results import result_path
 from pipeline.reconstruction.filtering import (
     DEFAULT_CUTOFF_HZ,
     FilterResult,
@@ -21,6 +20,7 @@ from pipeline.reconstruction.filtering import (
     run_filter,
     write_filtered,
 )
+from pipeline.stages import STAGES
 
 FPS = 59.94
 
@@ -256,7 +256,7 @@ def _session(tmp_path, fps=FPS):
 
 
 def _write_keypoints3d(root, xyz):
-    path = result_path(root, "triangulate")
+    path = STAGES["triangulate"].result_path(root)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, xyz=xyz.astype(np.float32))
     return path
@@ -273,9 +273,9 @@ def test_stage_reads_the_session_and_writes_filtered(tmp_path):
     assert np.allclose(result.xyz, filter_joints(xyz, 30.0), atol=1e-7)
     assert result.parameters == filter_parameters(30.0)
     assert result.summary_lines()
-    assert not result_path(root, "filter").exists()  # computing writes nothing
+    assert not STAGES["filter"].result_path(root).exists()  # computing writes nothing
     written = write_filtered(root, result)
-    assert written == result_path(root, "filter")
+    assert written == STAGES["filter"].result_path(root)
     with np.load(written) as data:
         assert sorted(data.files) == ["bridged", "spikes", "xyz"]
         assert data["xyz"].dtype == np.float32

@@ -15,7 +15,6 @@ from pipeline.core.hand_dofs import clamp_to_limits, dof_limits, within_limits
 from pipeline.core.hand_model import HandModel
 from pipeline.core.metrics import mpjpe_mm
 from pipeline.core.progress import Cancelled, Progress
-from pipeline.data.results import result_path
 from pipeline.reconstruction.fitting import (
     FIT_ARRAYS,
     SEGMENTS,
@@ -30,6 +29,7 @@ from pipeline.reconstruction.fitting import (
     run_fit,
     write_fit,
 )
+from pipeline.stages import STAGES
 
 DOUBLE = torch.float64
 SIDES = ("left", "right")
@@ -271,7 +271,7 @@ def test_bridged_joints_count_little(tmp_path, motion):
     assert mpjpe_mm(plain.joints[pip], joints[pip]) > 8.0
     # From a session, the mask comes with filtered.npz.
     root = _session(tmp_path)
-    path = result_path(root, "filter")
+    path = STAGES["filter"].result_path(root)
     path.parent.mkdir()
     np.savez(path, xyz=xyz.astype(np.float32), bridged=bridged)
     from_session = run_fit(root)
@@ -347,16 +347,16 @@ def test_stage_reads_filtered_and_writes_fit(tmp_path, motion, clean_fit):
     root = _session(tmp_path)
     with pytest.raises(InputError, match=r"filtered\.npz: does not exist"):
         run_fit(root)
-    filtered = result_path(root, "filter")
+    filtered = STAGES["filter"].result_path(root)
     filtered.parent.mkdir()
     np.savez(filtered, xyz=motion[2][:20].astype(np.float32))
     result = run_fit(root)
     assert result.joints.shape == (20, 2, 21, 3)
     assert result.parameters == FitOptions().as_dict()
     assert result.summary_lines()
-    assert not result_path(root, "fit").exists()  # computing writes nothing
+    assert not STAGES["fit"].result_path(root).exists()  # computing writes nothing
     written = write_fit(root, result)
-    assert written == result_path(root, "fit")
+    assert written == STAGES["fit"].result_path(root)
     with np.load(written) as data:
         assert set(data.files) == {*FIT_ARRAYS, "fitted"}
         for key in FIT_ARRAYS:

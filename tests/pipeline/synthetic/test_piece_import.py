@@ -10,16 +10,16 @@ from pipeline.core.errors import InputError
 from pipeline.core.rotations import axis_angle_to_matrix
 from pipeline.data.capture import load_capture
 from pipeline.data.dataset import ManoParams, write_piece
-from pipeline.data.results import result_path
 from pipeline.process import process_session, stage_status
 from pipeline.reconstruction.midi_ik import read_fit
+from pipeline.stages import STAGES
 from pipeline.synthetic.piece_import import session_from_piece
 
 
 @pytest.fixture(scope="module")
 def piece(processed_synthetic_session, tmp_path_factory):
     """The synthetic session's fitted motion written as a dataset piece."""
-    fit = read_fit(result_path(processed_synthetic_session, "fit"))
+    fit = read_fit(STAGES["fit"].result_path(processed_synthetic_session))
     capture = load_capture(processed_synthetic_session)
     notes = capture.performance.notes.shifted(capture.session.sync.midi_offset_s)
     rotation = axis_angle_to_matrix(torch.from_numpy(fit["global_orient"].astype(np.float64)))
@@ -43,7 +43,7 @@ def test_a_piece_becomes_a_session_whose_fit_is_up_to_date(piece, tmp_path):
     assert capture.session.cameras == ["cam0", "cam1", "cam2", "cam3", "cam4"]
     assert capture.session.sync.midi_offset_s == 0.0
     assert (session / "performance.mid").read_bytes() == (folder / "midi.mid").read_bytes()
-    imported = read_fit(result_path(session, "fit"))
+    imported = read_fit(STAGES["fit"].result_path(session))
     np.testing.assert_allclose(imported["joints"], fit["joints"], atol=1e-6, equal_nan=True)
     np.testing.assert_allclose(imported["global_orient"], fit["global_orient"], atol=1e-4)
     assert stage_status(capture, "fit") == "fresh"
@@ -55,7 +55,7 @@ def test_ik_refines_an_imported_piece(piece, tmp_path):
     session = session_from_piece(folder, tmp_path / "imported")
     outcomes = process_session(session, ["ik"])
     assert [o.status for o in outcomes] == ["ran"]
-    assert result_path(session, "ik").is_file()
+    assert STAGES["ik"].result_path(session).is_file()
     # It has no keypoints: evaluate counts its frames from its results.
     from pipeline.reconstruction.evaluation import evaluate_session
 
