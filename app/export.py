@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pipeline.core.atomic import atomic_write_text
-from pipeline.core.hand_model import JOINT_NAMES_21 as JOINT_NAMES
+from pipeline.core.skeleton import JOINT_NAMES
 
 
 def write_joints_csv(path: str | os.PathLike[str], joints: ArrayLike, fps: float) -> None:

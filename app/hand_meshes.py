@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from pipeline.core.hand_model import FINGERTIPS, HandModel
-from pipeline.core.hand_template import SIDES
+from pipeline.core.hand_model import HandModel
+from pipeline.core.skeleton import FINGERTIPS, SIDES
 
 #: Frames posed together, and how many such chunks are kept (about 7 MB).
 CHUNK_FRAMES = 32

@@ -44,6 +44,7 @@ from pipeline.core.errors import InputError
 from pipeline.data.capture import Capture
 from pipeline.stages import Freshness
 from widgets.camera_view import CameraGrid
+from widgets.fingering_view import FingeringView
 from widgets.frame_source import FrameSource
 from widgets.playback import Playback
 from widgets.quality_panel import QualityPanel
@@ -135,7 +136,7 @@ class MainWindow(QMainWindow):
         self.log_view = QPlainTextEdit(readOnly=True)
         self.log_view.setMaximumBlockCount(5000)
         self.scene3d = _make_scene3d()
-        self.fingering_view = _make_fingering_view()
+        self.fingering_view = FingeringView()
 
     def _build_docks(self) -> None:
         area = Qt.DockWidgetArea
@@ -324,9 +325,8 @@ class MainWindow(QMainWindow):
         self.jobs.started.connect(self._job_started)
         self.jobs.progressed.connect(self._job_progressed)
         self.jobs.finished.connect(self._job_finished)
-        if hasattr(self.fingering_view, "noteClicked"):
-            self.fingering_view.noteClicked.connect(self._note_clicked)
-            self.fingering_view.exportRequested.connect(self.export_pig)
+        self.fingering_view.noteClicked.connect(self._note_clicked)
+        self.fingering_view.exportRequested.connect(self.export_pig)
 
     # ------------------------------------------------------------------------------------------
     # The session
@@ -424,8 +424,7 @@ class MainWindow(QMainWindow):
         self._motion_changed()
         report = data.evaluation()
         self.quality_panel.set_report(report)
-        if hasattr(self.scene3d, "set_calibration"):
-            self.scene3d.set_calibration(document.capture.calibration)
+        self.scene3d.set_calibration(document.capture.calibration)
         self.statusBar().showMessage(
             f"Opened {session.name}: {len(session.cameras)} cameras at {session.fps:g} fps, "
             f"{frames} frames"
@@ -572,10 +571,7 @@ class MainWindow(QMainWindow):
         self.settings.setValue("window/geometry", self.saveGeometry())
         self.settings.setValue("window/state", self.saveState())
         self._close_session()
-        if hasattr(self.scene3d, "close_plotter"):
-            self.scene3d.close_plotter()
-        elif hasattr(self.scene3d, "plotter"):
-            self.scene3d.close()
+        self.scene3d.close()  # the 3D view's render window goes with it
         super().closeEvent(event)
 
     # ------------------------------------------------------------------------------------------
@@ -631,12 +627,11 @@ class MainWindow(QMainWindow):
         self.timeline.set_frame(frame)
         t = frame / self.document.session.fps
         self.sync_panel.set_current_time(t)
-        if hasattr(self.scene3d, "set_frame") and data.motion is not None:
+        if data.motion is not None:
             self._scene_frame = min(frame, len(data.motion.joints) - 1)
             if not self._scene_timer.isActive():
                 self._scene_timer.start()
-        if hasattr(self.fingering_view, "set_current_time"):
-            self.fingering_view.set_current_time(t)
+        self.fingering_view.set_current_time(t)
 
     def _render_scene(self) -> None:
         if self.data is not None and self.data.motion is not None:
@@ -657,9 +652,8 @@ class MainWindow(QMainWindow):
         """The notes move on the timeline, so each note's finger is read from the motion again
         (once the offset stops changing: a nudge comes as a stream of changes)."""
         self._fingering_offset_s = midi_offset_s
-        if hasattr(self.fingering_view, "set_notes"):
-            notes = self.document.capture.performance.notes
-            self.fingering_view.set_notes(notes, midi_offset_s)
+        notes = self.document.capture.performance.notes
+        self.fingering_view.set_notes(notes, midi_offset_s)
         self._fingering_timer.start()
 
     def _triangulation_changed(self, frames) -> None:
@@ -705,19 +699,18 @@ class MainWindow(QMainWindow):
 
     def _motion_changed(self) -> None:
         motion = self.data.motion
-        if hasattr(self.scene3d, "set_motion"):
-            if motion is None:
-                self.scene3d.set_motion(None)
-            else:
-                self.scene3d.set_motion(motion.joints, motion.pressed, self.document.session.fps)
-                self._show_hand_meshes()
+        if motion is None:
+            self.scene3d.set_motion(None)
+        else:
+            self.scene3d.set_motion(motion.joints, motion.pressed, self.document.session.fps)
+            self._show_hand_meshes()
         self._update_fingering()
         if motion is not None and motion.stage == "ik":
             self._mark_ik_corrections()
 
     def _show_hand_meshes(self) -> None:
         """The fitted hands as meshes, in the style the user last chose (mesh at first)."""
-        had_meshes = self.scene3d.toggle_actions["mesh"].isEnabled()
+        had_meshes = self.scene3d.has_hand_meshes
         style = self.scene3d.hand_style if had_meshes else "mesh"
         meshes = self.data.hand_meshes()
         self.scene3d.set_hand_meshes(meshes, None if meshes is None else meshes.faces)
@@ -731,8 +724,6 @@ class MainWindow(QMainWindow):
             self.timeline.set_markers("IK corrections", frames, per_frame[frames])
 
     def _update_fingering(self) -> None:
-        if not hasattr(self.fingering_view, "set_fingering"):
-            return
         from pipeline.reconstruction.fingering import fingering_from_motion, fingering_statistics
 
         self._fingering_timer.stop()
@@ -1095,19 +1086,11 @@ def _busy():
 
 
 def _make_scene3d() -> QWidget:
-    """The 3D view, or a note where the platform cannot host OpenGL (no display at all)."""
+    """The 3D view, or its placeholder where the platform cannot host OpenGL (no display)."""
     if _offscreen():
-        label = QLabel("The 3D view needs a display (run under a desktop or xvfb-run).")
-        label.setAlignment(Qt.AlignmentFlag.AlignCenter)
-        return label
+        from widgets.scene3d_placeholder import Scene3DPlaceholder
+
+        return Scene3DPlaceholder("The 3D view needs a display (run under a desktop or xvfb-run).")
     from widgets.view3d import Scene3D
 
     return Scene3D()
-
-
-def _make_fingering_view() -> QWidget:
-    try:
-        from widgets.fingering_view import FingeringView
-    except ImportError:
-        return QLabel("Fingering view unavailable")
-    return FingeringView()

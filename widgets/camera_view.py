@@ -64,7 +64,9 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from pipeline.core.hand_template import JOINT_NAMES_21
+from pipeline.core.skeleton import BONES as HAND_BONES
+from pipeline.core.skeleton import HANDS, JOINT_NAMES, JOINTS
+from pipeline.core.skeleton import SIDES as HAND_NAMES
 from widgets import palette
 from widgets.frame_source import FrameSource
 
@@ -79,13 +81,6 @@ __all__ = [
     "grid_cells",
     "overlay_from_results",
 ]
-
-HANDS, JOINTS = 2, 21
-HAND_NAMES = ("left", "right")
-#: MediaPipe's bones, ``(parent, child)``: the wrist to each digit's base, then along each digit.
-HAND_BONES: tuple[tuple[int, int], ...] = tuple((0, base) for base in (1, 5, 9, 13, 17)) + tuple(
-    (j, j + 1) for base in (1, 5, 9, 13, 17) for j in range(base, base + 3)
-)
 
 
 class DetectionState(IntEnum):
@@ -351,7 +346,7 @@ def score_opacity(score: ArrayLike) -> NDArray[np.float64]:
 
 def joint_label(hand: int, joint: int) -> str:
     """``'left index tip (8)'``: a joint's name for people."""
-    return f"{HAND_NAMES[hand]} {JOINT_NAMES_21[joint].replace('_', ' ')} ({joint})"
+    return f"{HAND_NAMES[hand]} {JOINT_NAMES[joint].replace('_', ' ')} ({joint})"
 
 
 # --------------------------------------------------------------------------------------------

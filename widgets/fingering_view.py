@@ -50,8 +50,8 @@ from PySide6.QtWidgets import (
 )
 
 from pipeline.core.midi import Notes
+from pipeline.core.skeleton import FINGER_NAMES
 from pipeline.reconstruction.fingering import (
-    FINGER_NAMES,
     FingeringStatistics,
     HandStatistics,
     NoteFingering,

@@ -49,7 +49,8 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from pipeline.core.hand_template import DIGIT_NAMES, JOINT_NAMES_21
+from pipeline.core.hand_template import DIGIT_NAMES
+from pipeline.core.skeleton import JOINT_NAMES
 from widgets.plots import HeatMap
 
 __all__ = [
@@ -71,7 +72,7 @@ __all__ = [
 ]
 
 #: The 21 joints in MediaPipe's order.
-JOINT_NAMES: tuple[str, ...] = JOINT_NAMES_21
+JOINT_NAMES: tuple[str, ...] = JOINT_NAMES
 #: The groups of joints the filters and the heat map's coarse rows use: the wrist, then the digits.
 FINGER_NAMES: tuple[str, ...] = ("wrist", *DIGIT_NAMES)
 #: ``(21,)`` index into :data:`FINGER_NAMES` of each joint (wrist 0; thumb 1-4 -> 1; ...).

@@ -37,15 +37,15 @@ from pyvistaqt import QtInteractor
 from vtkmodules.vtkFiltersCore import vtkTubeFilter
 from vtkmodules.vtkRenderingCore import vtkGlyph3DMapper
 
-from pipeline.core.metrics import FINGERTIP_JOINTS, motion_pressed_keys
+from pipeline.core.metrics import motion_pressed_keys
 from pipeline.core.piano import GRAND, KEY_COUNT, PianoGeometry
+from pipeline.core.skeleton import FINGERTIPS
 from pipeline.data.calibration import Calibration, Camera
 from widgets.palette import FINGER_COLORS, HAND_COLORS, hex_to_rgb
 from widgets.piano_scene import CASE_RGB, SKIN_LOOK, KeyboardMesh, case_mesh, hand_mesh
 
 __all__ = [
     "BONES",
-    "FINGER_NAMES",
     "FINGER_RGB",
     "HAND_RGB",
     "PRESETS",
@@ -58,7 +58,6 @@ __all__ = [
     "trail_polydata",
 ]
 
-FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")
 FINGER_RGB = tuple(hex_to_rgb(color) for color in FINGER_COLORS)
 """Colour of each finger's fingertip and trail, thumb to pinky (RGB in [0, 1])."""
 
@@ -393,7 +392,7 @@ class _SkeletonLayer:
     def _meshes(hand: int) -> tuple[pv.PolyData, pv.PolyData]:
         joints = pv.PolyData(np.zeros((21, 3)))
         rgb = np.tile(np.asarray(HAND_RGB[hand]) * 0.8 + 0.2, (21, 1))
-        rgb[list(FINGERTIP_JOINTS)] = FINGER_RGB
+        rgb[list(FINGERTIPS)] = FINGER_RGB
         joints.point_data["rgb"] = (rgb * 255).round().astype(np.uint8)
         joints.point_data["visible"] = np.zeros(21, dtype=np.uint8)
         bones = pv.PolyData()
@@ -818,7 +817,7 @@ class Scene3D(QWidget):
         else:
             dip = np.nan_to_num(_checked_keys(depression, frames, "depression").astype(float))
         self._joints = joints
-        self._tips = joints[:, :, list(FINGERTIP_JOINTS)]
+        self._tips = joints[:, :, list(FINGERTIPS)]
         self._focus_x = playing_range_x(joints)
         self._pressed, self._dip = pressed, dip
         if self._hand_meshes.verts is not None and len(self._hand_meshes.verts) != frames:
@@ -874,6 +873,11 @@ class Scene3D(QWidget):
             self.toggle_actions["mesh"].setChecked(mesh)
         self._apply_layer_switches()
         self._render_frame()
+
+    @property
+    def has_hand_meshes(self) -> bool:
+        """Whether skinned meshes were given for the motion (the hands can be drawn as meshes)."""
+        return self._hand_meshes.verts is not None
 
     @property
     def hand_style(self) -> str:

@@ -68,13 +68,14 @@ from typing import Literal
 import numpy as np
 import torch
 
-from pipeline.core.hand_template import DIGIT_JOINTS, DIGIT_NAMES, SIDES, Side
+from pipeline.core.hand_template import DIGIT_JOINTS, DIGIT_NAMES
 from pipeline.core.rotations import (
     axis_angle_to_matrix,
     euler_angles_to_matrix,
     matrix_to_axis_angle,
     matrix_to_euler_angles,
 )
+from pipeline.core.skeleton import SIDES, Side
 
 __all__ = [
     "DOFS",

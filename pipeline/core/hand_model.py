@@ -43,25 +43,21 @@ from pipeline.core.errors import InputError
 from pipeline.core.hand_template import (
     DIGIT_JOINTS,
     DIGIT_NAMES,
-    JOINT_NAMES_21,
     MANO21_TO_MEDIAPIPE,
     MANO_JOINT_NAMES,
     MANO_PARENTS,
     MANO_TIP_VERTEX_IDS,
     NUM_BETAS,
-    SIDES,
     HandParams,
-    Side,
     builtin_hand_params,
 )
 from pipeline.core.rotations import axis_angle_to_matrix
 from pipeline.core.safe_pickle import safe_load
+from pipeline.core.skeleton import SIDES, Side
 
 __all__ = [
     "DIGIT_JOINTS",
     "DIGIT_NAMES",
-    "FINGERTIPS",
-    "JOINT_NAMES_21",
     "MANO21_TO_MEDIAPIPE",
     "MANO_JOINT_NAMES",
     "MANO_PARENTS",
@@ -75,8 +71,6 @@ __all__ = [
     "mirror_pose",
 ]
 
-#: Fingertips in the contract's 21-joint order.
-FINGERTIPS: tuple[int, ...] = (4, 8, 12, 16, 20)
 #: ``joints21 = mano21[..., MANO_TO_MEDIAPIPE, :]`` (MANO's 16 joints, then the 5 tips).
 MANO_TO_MEDIAPIPE = MANO21_TO_MEDIAPIPE
 

@@ -31,28 +31,24 @@ import dataclasses
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
+
+from pipeline.core.skeleton import SIDES, Side
 
 __all__ = [
     "DIGIT_JOINTS",
     "DIGIT_NAMES",
-    "JOINT_NAMES_21",
     "MANO21_TO_MEDIAPIPE",
     "MANO_JOINT_NAMES",
     "MANO_PARENTS",
     "MANO_TIP_VERTEX_IDS",
     "NUM_BETAS",
     "SHAPE_COEFFICIENTS",
-    "SIDES",
     "HandParams",
-    "Side",
     "builtin_hand_params",
 ]
 
-Side = Literal["left", "right"]
-SIDES: tuple[Side, Side] = ("left", "right")
 
 #: MANO's 16 joints, in MANO's order.
 MANO_JOINT_NAMES: tuple[str, ...] = (
@@ -76,30 +72,6 @@ MANO_JOINT_NAMES: tuple[str, ...] = (
 #: Parent of each MANO joint (-1 for the wrist, the root).
 MANO_PARENTS: tuple[int, ...] = (-1, 0, 1, 2, 0, 4, 5, 0, 7, 8, 0, 10, 11, 0, 13, 14)
 
-#: The contract's 21 joints (MediaPipe order).
-JOINT_NAMES_21: tuple[str, ...] = (
-    "wrist",
-    "thumb_cmc",
-    "thumb_mcp",
-    "thumb_ip",
-    "thumb_tip",
-    "index_mcp",
-    "index_pip",
-    "index_dip",
-    "index_tip",
-    "middle_mcp",
-    "middle_pip",
-    "middle_dip",
-    "middle_tip",
-    "ring_mcp",
-    "ring_pip",
-    "ring_dip",
-    "ring_tip",
-    "pinky_mcp",
-    "pinky_pip",
-    "pinky_dip",
-    "pinky_tip",
-)
 
 #: Digits in the contract's order, and each digit's three MANO joints (base, middle, distal).
 DIGIT_NAMES: tuple[str, ...] = ("thumb", "index", "middle", "ring", "pinky")

@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core.piano import GRAND, PianoGeometry, pressed_keys
+from pipeline.core.skeleton import FINGERTIPS
 
-FINGERTIP_JOINTS = (4, 8, 12, 16, 20)
 """Joint indices of the five fingertips in the MediaPipe hand order (thumb to little finger)."""
 
 
@@ -156,7 +156,7 @@ def motion_pressed_keys(joints: ArrayLike, *, geometry: PianoGeometry = GRAND) -
     joints = np.asarray(joints, dtype=float)
     if joints.ndim != 4 or joints.shape[1:] != (2, 21, 3):
         raise ValueError(f"joints must have shape (F, 2, 21, 3), got {joints.shape}")
-    tips = joints[:, :, list(FINGERTIP_JOINTS), :].reshape(joints.shape[0], -1, 3)
+    tips = joints[:, :, list(FINGERTIPS), :].reshape(joints.shape[0], -1, 3)
     return pressed_keys(tips, geometry=geometry)
 
 

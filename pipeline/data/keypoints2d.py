@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 from pipeline.core.errors import InputError
 from pipeline.core.npz_io import read_npz
+from pipeline.core.skeleton import HANDS, JOINTS
 from pipeline.data.session import Session
 from pipeline.data.video import probe_video
 
@@ -57,8 +58,6 @@ AGREE_PX = 24.0
 SPIKE_PX = 9.0
 #: Fractional parts closer than this to a whole frame are treated as that frame.
 _WHOLE_FRAME = 1e-6
-
-_HANDS, _JOINTS = 2, 21
 
 
 class CameraKeypoints(NamedTuple):
@@ -175,9 +174,9 @@ def _checked_camera(path, camera: str, xy: np.ndarray, score: np.ndarray):
     for key, array in ((xy_key, xy), (score_key, score)):
         if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
             raise InputError(path, f"'{key}' must hold numbers, not {array.dtype}")
-    if xy.ndim != 4 or xy.shape[1:] != (_HANDS, _JOINTS, 2):
+    if xy.ndim != 4 or xy.shape[1:] != (HANDS, JOINTS, 2):
         raise InputError(path, f"'{xy_key}' must have shape (frames, 2, 21, 2), not {xy.shape}")
-    if score.ndim != 3 or score.shape[1:] != (_HANDS, _JOINTS):
+    if score.ndim != 3 or score.shape[1:] != (HANDS, JOINTS):
         raise InputError(path, f"'{score_key}' must have shape (frames, 2, 21), not {score.shape}")
     if xy.shape[0] != score.shape[0]:
         raise InputError(
@@ -308,7 +307,7 @@ def keypoints_on_common_timeline(
         interpolated frame, or the whole frame used alone); NaN where nothing was detected.
     """
     frame_count = int(frame_count)
-    shape = (len(cameras), frame_count, _HANDS, _JOINTS)
+    shape = (len(cameras), frame_count, HANDS, JOINTS)
     xy = np.full((*shape, 2), np.nan)
     score = np.zeros(shape)
     source = np.full(shape, np.nan)
@@ -383,7 +382,7 @@ def _spikes(xy: NDArray[np.float64]) -> NDArray[np.float64]:
 def _frames_or_missing(xy, score, spiky, frames: NDArray[np.int64]):
     """Detections at video ``frames`` (F,), missing where a frame lies outside the video."""
     if len(xy) == 0:
-        shape = (len(frames), _HANDS, _JOINTS)
+        shape = (len(frames), HANDS, JOINTS)
         nothing = np.zeros(shape, dtype=bool)
         return np.full((*shape, 2), np.nan), np.zeros(shape), nothing, nothing
     inside = (frames >= 0) & (frames < len(xy))
@@ -429,7 +428,7 @@ def timing_uncertainty_px(
         late = source[c] - (np.arange(frame_count)[:, None, None] + float(offsets[camera]))
         frame = np.floor(np.nan_to_num(source[c]) + 0.5).astype(np.int64)
         frame = np.clip(frame, 0, max(len(xy) - 1, 0))
-        hands, joints = np.meshgrid(np.arange(_HANDS), np.arange(_JOINTS), indexing="ij")
+        hands, joints = np.meshgrid(np.arange(HANDS), np.arange(JOINTS), indexing="ij")
         at = speed[frame, hands, joints] if len(xy) else np.zeros(frame.shape)
         result[c] = np.abs(late) * np.nan_to_num(at)
     return result

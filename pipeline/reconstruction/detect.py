@@ -57,15 +57,12 @@ import onnxruntime as ort
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.progress import Progress, no_progress
+from pipeline.core.skeleton import HANDS, JOINTS
 from pipeline.data.calibration import check_image_size
 from pipeline.data.capture import Capture
 from pipeline.data.session import Session
 from pipeline.data.video import VideoReader
 
-#: Joints per hand (the contract's MediaPipe / OpenPose order).
-JOINTS = 21
-#: Hands per frame: 0 left, 1 right.
-HANDS = 2
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 #: The crop is the keypoints' bounding box times this.

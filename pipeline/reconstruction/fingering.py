@@ -23,7 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline.core.metrics import FINGERTIP_JOINTS
 from pipeline.core.midi import Notes
 from pipeline.core.piano import (
     GRAND,
@@ -33,9 +32,9 @@ from pipeline.core.piano import (
     press_depth,
     project_to_key_top,
 )
+from pipeline.core.skeleton import FINGERTIPS
 
 __all__ = [
-    "FINGER_NAMES",
     "LEFT",
     "RIGHT",
     "UNKNOWN_FINGER",
@@ -51,7 +50,6 @@ __all__ = [
 LEFT, RIGHT = 0, 1
 UNKNOWN_HAND = -1
 UNKNOWN_FINGER = 0
-FINGER_NAMES = ("thumb", "index", "middle", "ring", "little")
 """Names of fingers 1..5."""
 
 _FRAME_EPS = 1e-6  # frames: absorbs rounding in (k / fps) * fps
@@ -220,7 +218,7 @@ def _fingertips(joints: ArrayLike) -> NDArray[np.float64]:
     joints = np.asarray(joints, dtype=np.float64)
     if joints.ndim != 4 or joints.shape[1:] != (2, 21, 3):
         raise ValueError(f"joints must have shape (F, 2, 21, 3), got {joints.shape}")
-    return joints[:, :, list(FINGERTIP_JOINTS), :].reshape(joints.shape[0], 10, 3)
+    return joints[:, :, list(FINGERTIPS), :].reshape(joints.shape[0], 10, 3)
 
 
 def _note_windows(

@@ -63,6 +63,7 @@ from pipeline.core.hand_template import builtin_hand_params
 from pipeline.core.npz_io import read_npz
 from pipeline.core.progress import Progress, no_progress
 from pipeline.core.rotations import axis_angle_to_matrix
+from pipeline.core.skeleton import BONES, FINGER_BASES, PALM_JOINTS, SIDES
 from pipeline.data.layout import FILTERED_FILE, FIT_FILE, results_file
 from pipeline.data.session import load_session
 from pipeline.reconstruction.filtering import read_joints_npz
@@ -70,8 +71,6 @@ from pipeline.reconstruction.filtering import read_joints_npz
 __all__ = [
     "BRIDGED_WEIGHT",
     "FIT_ARRAYS",
-    "PALM_JOINTS",
-    "PARENTS21",
     "SEGMENTS",
     "FitOptions",
     "FitResult",
@@ -85,13 +84,8 @@ __all__ = [
     "write_fit",
 ]
 
-SIDES = ("left", "right")
-#: Parent of each of the contract's 21 joints (-1 for the wrist).
-PARENTS21: tuple[int, ...] = (-1,) + tuple(0 if j % 4 == 1 else j - 1 for j in range(1, 21))
-#: Joints rigid with the wrist: the wrist, the thumb base (CMC) and the four knuckles (MCPs).
-PALM_JOINTS: tuple[int, ...] = (0, 1, 5, 9, 13, 17)
 #: Segments whose length does not depend on the pose: the 20 bones, then palm distances.
-SEGMENTS: tuple[tuple[int, int], ...] = tuple((PARENTS21[j], j) for j in range(1, 21)) + (
+SEGMENTS: tuple[tuple[int, int], ...] = BONES + (
     (1, 5),
     (5, 9),
     (9, 13),
@@ -430,7 +424,7 @@ def initial_dofs(
     transl = offset + (rotation @ wrist0) - wrist0
     frames = len(xyz)
     local = torch.eye(3, dtype=dtype).repeat(frames, 15, 1, 1)
-    for base in (1, 5, 9, 13, 17):
+    for base in FINGER_BASES:
         parent = rotation
         for joint in range(base, base + 3):
             mano = MANO_TO_MEDIAPIPE[joint]

@@ -57,13 +57,12 @@ from pipeline.core import json_limits
 from pipeline.core.errors import InputError
 from pipeline.core.npz_io import read_npz
 from pipeline.core.progress import Progress, no_progress
+from pipeline.core.skeleton import HANDS, JOINTS
+from pipeline.core.skeleton import SIDES as HAND_NAMES
 from pipeline.data.calibration import Camera
 from pipeline.data.capture import Capture
 from pipeline.data.video import probe_video
 
-JOINTS = 21
-HANDS = 2
-HAND_NAMES = ("left", "right")
 #: COCO-WholeBody: the first keypoint of each hand among the 133.
 WHOLEBODY_HAND_START = (91, 112)
 WHOLEBODY_KEYPOINTS = 133

@@ -46,8 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.hand_dofs import dofs_to_pose
-from pipeline.core.hand_model import FINGERTIPS, HandModel
-from pipeline.core.hand_template import SIDES
+from pipeline.core.hand_model import HandModel
 from pipeline.core.midi import Notes, piano_roll
 from pipeline.core.npz_io import read_npz
 from pipeline.core.piano import (
@@ -60,6 +59,7 @@ from pipeline.core.piano import (
     project_to_key_top,
 )
 from pipeline.core.progress import Progress, no_progress
+from pipeline.core.skeleton import FINGERTIPS, SIDES
 from pipeline.data.layout import IK_FILE, results_file
 
 __all__ = [

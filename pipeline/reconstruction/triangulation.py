@@ -54,6 +54,7 @@ from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.npz_io import read_npz
 from pipeline.core.progress import Progress, no_progress
+from pipeline.core.skeleton import HANDS, JOINTS
 from pipeline.data.calibration import UNDISTORT_TOLERANCE_PX, Calibration
 from pipeline.data.capture import Capture
 from pipeline.data.keypoints2d import (
@@ -116,7 +117,6 @@ _REAL = np.float32
 #: rounding leaves about 1e-7 in that of a rank-2 one; two views 1 degree apart give 1e-5.
 _SINGULAR = 1e-6
 _UNDISTORT_TOLERANCE2 = UNDISTORT_TOLERANCE_PX**2
-_HANDS, _JOINTS = 2, 21
 _OVERRIDES_KEY = "overrides"
 _ENTRY_LAYOUT = '[frame, hand, joint, "in" | "out"]'
 
@@ -192,7 +192,7 @@ class DetectionOverrides:
     @classmethod
     def none(cls, cameras: int, frames: int) -> DetectionOverrides:
         """No overrides for ``cameras`` cameras and ``frames`` common frames."""
-        shape = (cameras, frames, _HANDS, _JOINTS)
+        shape = (cameras, frames, HANDS, JOINTS)
         return cls(np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool))
 
 
@@ -253,7 +253,7 @@ def _checked_entry(entry: Any, cameras: list[str], source, number: int):
     for name, value, high in (
         ("frame", frame, None),
         ("hand", hand, 1),
-        ("joint", joint, _JOINTS - 1),
+        ("joint", joint, JOINTS - 1),
     ):
         if isinstance(value, bool) or not isinstance(value, int | np.integer):
             raise refuse(f"{name} must be a whole number")
@@ -483,9 +483,9 @@ def read_keypoints3d(
         raise InputError(path, f"has no array {missing[0]!r}")
     xyz, inliers, error = arrays["xyz"], arrays["inliers"], arrays["reproj_error"]
     frames = xyz.shape[0] if xyz.ndim == 4 else -1
-    expected = (len(cameras), frames, _HANDS, _JOINTS)
+    expected = (len(cameras), frames, HANDS, JOINTS)
     shapes_fit = inliers.shape == expected and error.shape == expected
-    if xyz.shape[1:] != (_HANDS, _JOINTS, 3) or not shapes_fit:
+    if xyz.shape[1:] != (HANDS, JOINTS, 3) or not shapes_fit:
         raise InputError(
             path,
             f"shapes xyz {xyz.shape}, inliers {inliers.shape}, reproj_error {error.shape} do not "
@@ -568,7 +568,7 @@ def triangulate(
     frames = xy.shape[1] if xy.ndim == 5 else 0
     overrides = overrides or DetectionOverrides.none(cameras, frames)
     _check_shapes(xy, score, overrides, cameras, min_views)
-    points = frames * _HANDS * _JOINTS
+    points = frames * HANDS * JOINTS
     uncertainty = (
         np.zeros((cameras, points))
         if uncertainty_px is None
@@ -588,12 +588,12 @@ def triangulate(
     _untangle_hands(solver, inputs, xyz, inliers, reproj)
     _keep_joints_on_their_hands(solver, inputs, xyz, inliers, reproj)
     progress(1.0, "triangulated")
-    result_xyz = xyz.T.reshape(frames, _HANDS, _JOINTS, 3)
-    result_inliers = inliers.reshape(cameras, frames, _HANDS, _JOINTS)
+    result_xyz = xyz.T.reshape(frames, HANDS, JOINTS, 3)
+    result_inliers = inliers.reshape(cameras, frames, HANDS, JOINTS)
     return TriangulationResult(
         xyz=result_xyz,
         inliers=result_inliers,
-        reproj_error=reproj.reshape(cameras, frames, _HANDS, _JOINTS),
+        reproj_error=reproj.reshape(cameras, frames, HANDS, JOINTS),
         threshold_px=thresholds,
         cameras=tuple(calibration.names),
         parameters={
@@ -609,7 +609,7 @@ def triangulate(
 
 
 def _check_shapes(xy, score, overrides: DetectionOverrides, cameras: int, min_views: int) -> None:
-    if xy.ndim != 5 or xy.shape[0] != cameras or xy.shape[2:] != (_HANDS, _JOINTS, 2):
+    if xy.ndim != 5 or xy.shape[0] != cameras or xy.shape[2:] != (HANDS, JOINTS, 2):
         raise ValueError(f"xy must be ({cameras}, F, 2, 21, 2), got {xy.shape}")
     if score.shape != xy.shape[:-1]:
         raise ValueError(f"score must be {xy.shape[:-1]}, got {score.shape}")
@@ -655,13 +655,13 @@ def _untangle_hands(solver: _RansacSolver, inputs, xyz, inliers, reproj) -> None
     it (to both where neither hand has a point without them). Detections forced in stay in.
     """
     pixels = inputs[0]
-    per_hand = xyz.reshape(3, -1, _HANDS, _JOINTS)
+    per_hand = xyz.reshape(3, -1, HANDS, JOINTS)
     with np.errstate(invalid="ignore"):
         close = np.linalg.norm(per_hand[:, :, 0] - per_hand[:, :, 1], axis=0) < _SAME_SPOT_M
     frames, joints = np.nonzero(close)
     if frames.size == 0:
         return
-    index = np.stack([(frames * _HANDS + hand) * _JOINTS + joints for hand in range(_HANDS)])
+    index = np.stack([(frames * HANDS + hand) * JOINTS + joints for hand in range(HANDS)])
     with np.errstate(invalid="ignore"):
         gap = np.linalg.norm(pixels[:, index[0]] - pixels[:, index[1]], axis=-1)  # (C, m)
         shared = gap < np.sqrt(solver.threshold2)
@@ -689,7 +689,7 @@ def _keep_joints_on_their_hands(solver: _RansacSolver, inputs, xyz, inliers, rep
     there are none). Hands with fewer than :data:`_ANCHOR_JOINTS` joints, and joints with a
     detection forced in, are left as they are.
     """
-    hands = xyz.T.reshape(-1, _JOINTS, 3)  # (F * 2, 21, 3)
+    hands = xyz.T.reshape(-1, JOINTS, 3)  # (F * 2, 21, 3)
     finite = np.isfinite(hands).all(axis=-1)
     anchored = finite.sum(axis=1) >= _ANCHOR_JOINTS
     centre = np.full((len(hands), 3), np.nan)
@@ -700,7 +700,7 @@ def _keep_joints_on_their_hands(solver: _RansacSolver, inputs, xyz, inliers, rep
     points = np.flatnonzero(far.ravel() & ~inputs[2].any(axis=0))  # a person's "in" stands
     if points.size == 0:
         return
-    anchor = centre[points // _JOINTS].T.astype(_REAL)
+    anchor = centre[points // JOINTS].T.astype(_REAL)
     xyz[:, points], inliers[:, points], reproj[:, points], _ = solver.solve(
         *(array[:, points] for array in inputs), anchor=anchor
     )
@@ -724,7 +724,7 @@ def _thresholds(threshold_px, calibration: Calibration, inputs, frames: int, set
         return thresholds.copy()
     stride = max(1, frames // _NOISE_SAMPLE_FRAMES)
     sample = (
-        np.arange(0, frames, stride)[:, None] * (_HANDS * _JOINTS) + np.arange(_HANDS * _JOINTS)
+        np.arange(0, frames, stride)[:, None] * (HANDS * JOINTS) + np.arange(HANDS * JOINTS)
     ).ravel()
     solver = _RansacSolver(calibration, nominal, *settings)
     _, _, reproj, _ = _solve_in_blocks(solver, [array[:, sample] for array in inputs])

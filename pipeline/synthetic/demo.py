@@ -33,11 +33,12 @@ from numpy.typing import NDArray
 
 from pipeline.core.atomic import atomic_path, process_alive
 from pipeline.core.errors import InputError
-from pipeline.core.hand_model import FINGERTIPS, HandModel
+from pipeline.core.hand_model import HandModel
 from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
 from pipeline.core.midi import Notes, clip_pedals, cut_window, read_midi, write_midi
 from pipeline.core.piano import GRAND, KEY_COUNT, key_under_point, press_depth
 from pipeline.core.progress import Progress, no_progress
+from pipeline.core.skeleton import FINGERTIPS, SIDES
 from pipeline.data.calibration import Calibration, Camera, save_calibration
 from pipeline.data.pieces import load_piece
 from pipeline.data.session import FORMAT, VERSION, SyncOffsets, load_session, save_session
@@ -46,7 +47,6 @@ from pipeline.reconstruction.evaluation import held_keys
 from pipeline.synthetic.cameras import synthetic_calibration
 from pipeline.synthetic.detections import DetectorNoise, detect, joints_at_video_frames
 from pipeline.synthetic.pianist.performer import Performance3D, perform
-from pipeline.synthetic.pianist.pose_solver import SIDES
 from pipeline.synthetic.piano_sound import add_room, synthesize
 
 FPS = 59.94

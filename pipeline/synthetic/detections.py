@@ -22,62 +22,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.core.skeleton import BONES as SKELETON_BONES
 from pipeline.data.calibration import Camera
 
-# Bones of the MediaPipe hand (parent, child), with a capsule radius in metres.
-BONES = np.array(
-    [
-        (0, 1),
-        (1, 2),
-        (2, 3),
-        (3, 4),
-        (0, 5),
-        (5, 6),
-        (6, 7),
-        (7, 8),
-        (0, 9),
-        (9, 10),
-        (10, 11),
-        (11, 12),
-        (0, 13),
-        (13, 14),
-        (14, 15),
-        (15, 16),
-        (0, 17),
-        (17, 18),
-        (18, 19),
-        (19, 20),
-        (5, 9),
-        (9, 13),
-        (13, 17),
-    ]
-)
+#: The capsules that occlude: the 20 bones, then across the knuckles (parent, child).
+BONES = np.array([*SKELETON_BONES, (5, 9), (9, 13), (13, 17)])
+#: Each capsule's radius, metres.
 BONE_RADIUS = np.array(
-    [
-        0.012,
-        0.010,
-        0.009,
-        0.008,
-        0.014,
-        0.009,
-        0.008,
-        0.007,
-        0.014,
-        0.009,
-        0.008,
-        0.007,
-        0.014,
-        0.009,
-        0.008,
-        0.007,
-        0.014,
-        0.008,
-        0.007,
-        0.006,
-        0.012,
-        0.012,
-        0.012,
-    ]
+    [0.012, 0.010, 0.009, 0.008]  # thumb
+    + [0.014, 0.009, 0.008, 0.007] * 3  # index, middle, ring
+    + [0.014, 0.008, 0.007, 0.006]  # little
+    + [0.012] * 3  # knuckles
 )
 # How much noisier each joint is than the wrist: fingertips are the hardest.
 JOINT_NOISE = np.array([1.0] + [0.9, 1.0, 1.1, 1.35] * 5)

@@ -333,3 +333,22 @@ def test_close_releases_the_plotter(qtbot):
     view.set_frame(3)  # harmless after close
     with pytest.raises(RuntimeError, match="closed"):
         view.render_image()
+
+
+def test_the_placeholder_answers_every_call_the_window_makes_of_the_3d_view(qtbot):
+    import inspect
+
+    from widgets.scene3d_placeholder import Scene3DPlaceholder
+
+    placeholder = Scene3DPlaceholder("no display")
+    qtbot.addWidget(placeholder)
+    names = [n for n in vars(Scene3DPlaceholder) if not n.startswith("_")]
+    assert {"set_motion", "set_hand_meshes", "set_calibration", "set_frame"} <= set(names)
+    for name in names:
+        ours, theirs = getattr(Scene3DPlaceholder, name), getattr(Scene3D, name)
+        if callable(ours):
+            assert inspect.signature(ours).parameters.keys() == (
+                inspect.signature(theirs).parameters.keys()
+            ), name
+    placeholder.set_motion(np.zeros((3, 2, 21, 3)), None, 59.94)
+    assert not placeholder.has_hand_meshes and placeholder.hand_style == "skeleton"

@@ -26,8 +26,9 @@ import torch
 from numpy.typing import NDArray
 
 from pipeline.core.hand_dofs import DOF_NAMES, NUM_DOFS, clamp_to_limits, dof_limits
-from pipeline.core.hand_model import FINGERTIPS, HandModel
+from pipeline.core.hand_model import HandModel
 from pipeline.core.progress import Progress, no_progress
+from pipeline.core.skeleton import FINGERTIPS
 
 LEFT, RIGHT = 0, 1
 SIDES = ("left", "right")

@@ -27,15 +27,10 @@ from pipeline.core.hand_dofs import (
     within_limits,
     wrist_rest_rotation,
 )
-from pipeline.core.hand_model import (
-    FINGERTIPS,
-    MANO_JOINT_NAMES,
-    MANO_PARENTS,
-    HandModel,
-    HandParams,
-)
+from pipeline.core.hand_model import MANO_JOINT_NAMES, MANO_PARENTS, HandModel, HandParams
 from pipeline.core.hand_template import builtin_hand_params
 from pipeline.core.rotations import axis_angle_to_matrix
+from pipeline.core.skeleton import FINGERTIPS
 
 FLIP = np.array([-1.0, 1.0, 1.0])
 DOUBLE = torch.float64

@@ -19,8 +19,6 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.core.errors import InputError
 from pipeline.core.hand_model import (
-    FINGERTIPS,
-    JOINT_NAMES_21,
     MANO_JOINT_NAMES,
     MANO_PARENTS,
     MANO_TIP_VERTEX_IDS,
@@ -31,6 +29,7 @@ from pipeline.core.hand_model import (
     mirror_pose,
 )
 from pipeline.core.hand_template import builtin_hand_params, builtin_skin_for
+from pipeline.core.skeleton import FINGERTIPS, JOINT_NAMES
 
 FLIP = np.array([-1.0, 1.0, 1.0])
 CM = 0.01
@@ -455,10 +454,10 @@ def test_bad_construction():
 
 
 def test_names_and_index_maps_agree():
-    assert len(JOINT_NAMES_21) == 21 and len(MANO_JOINT_NAMES) == 16
+    assert len(JOINT_NAMES) == 21 and len(MANO_JOINT_NAMES) == 16
     mano21 = [*MANO_JOINT_NAMES, "thumb_tip", "index_tip", "middle_tip", "ring_tip", "pinky_tip"]
-    assert [mano21[i] for i in MANO_TO_MEDIAPIPE] == list(JOINT_NAMES_21)
-    assert [JOINT_NAMES_21[i] for i in FINGERTIPS] == [
+    assert [mano21[i] for i in MANO_TO_MEDIAPIPE] == list(JOINT_NAMES)
+    assert [JOINT_NAMES[i] for i in FINGERTIPS] == [
         f"{d}_tip" for d in ("thumb", "index", "middle", "ring", "pinky")
     ]
 

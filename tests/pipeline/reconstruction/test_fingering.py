@@ -7,9 +7,9 @@ import itertools
 import numpy as np
 import pytest
 
-from pipeline.core.metrics import FINGERTIP_JOINTS
 from pipeline.core.midi import Notes, read_midi
 from pipeline.core.piano import GRAND, key_target_point
+from pipeline.core.skeleton import FINGERTIPS
 from pipeline.data.pieces import load_piece
 from pipeline.reconstruction.fingering import (
     LEFT,
@@ -86,7 +86,7 @@ def _hovering(frames: int) -> np.ndarray:
 def _press(joints, hand, finger, pitch, frames, depth=0.008, dx=0.0) -> None:
     """Put a fingertip on the key's target point, ``depth`` below its top, over ``frames``."""
     point = key_target_point(pitch - 21) + np.array([dx, 0.0, -depth])
-    joints[frames, hand, FINGERTIP_JOINTS[finger - 1]] = point
+    joints[frames, hand, FINGERTIPS[finger - 1]] = point
 
 
 def _frames_of(onset_s: float, offset_s: float) -> slice:
@@ -202,7 +202,7 @@ def test_it_matches_a_naive_loop_over_notes_frames_and_fingertips():
     frames = 90
     joints = _hovering(frames)
     # Fingertips wander over a few keys, sometimes pressing.
-    tips = list(FINGERTIP_JOINTS)
+    tips = list(FINGERTIPS)
     joints[:, :, tips, 0] = rng.uniform(-0.05, 0.05, (frames, 2, 5))
     joints[:, :, tips, 1] = rng.uniform(0.0, 0.15, (frames, 2, 5))
     joints[:, :, tips, 2] = rng.uniform(-0.009, 0.02, (frames, 2, 5))
@@ -241,7 +241,7 @@ def _naive_fingers(joints, notes: Notes, params: FingeringParams) -> list[int]:
         for hand, finger in itertools.product((0, 1), range(1, 6)):
             pressed, closeness = 0, 0.0
             for frame in range(max(first, 0), min(last, len(joints) - 1) + 1):
-                tip = joints[frame, hand, FINGERTIP_JOINTS[finger - 1]]
+                tip = joints[frame, hand, FINGERTIPS[finger - 1]]
                 depth = float(press_depth(tip, key))
                 if key_under_point(tip) == key and depth > GRAND.press_threshold:
                     pressed += 1
