@@ -1,16 +1,21 @@
 """The virtual pianist on real repertoire: key-press F1 per piece, errors grouped by cause.
 
 Run ``python benchmarks/bench_pianist.py [--seconds S] [--hand-scales 0.9,1.0,1.1] [--only TEXT]
-[--set dev|held-out|all]``. Material (``pipeline/synthetic/repertoire.py``): every keyboard piece
-of music21's corpus (piano staves, hands chosen by the pianist as for a user's MIDI file), the
-project's own pieces (Für Elise with its hands and split by the pianist, ``resources/midi/``) and
-generated stress cases. Each is performed as the corpus performs it (humanized when quantized,
-windows of 12 s, the retry rule) at every hand scale, and measured on:
+[--set dev|held-out|all] [--cut-windows L [--cut-step S]]``. Material
+(``pipeline/synthetic/repertoire.py``): every keyboard piece of music21's corpus (piano staves,
+hands chosen by the pianist as for a user's MIDI file), the project's own pieces (Für Elise with
+its hands and split by the pianist, ``resources/midi/``) and generated stress cases. Each is
+performed as the corpus performs it (humanized when quantized, windows of 12 s, the retry rule)
+at every hand scale, and measured on:
 
 - the contract's key-press F1, precision and recall over the whole excerpt;
 - the lowest F1 over every window of ``--window-s`` seconds (step 1 s) with notes in it;
 - the missed notes and frames and the false presses grouped by cause
-  (:mod:`pipeline.synthetic.pianist.diagnosis`).
+  (:mod:`pipeline.synthetic.pianist.diagnosis`);
+- with ``--cut-windows L``: every window of ``L`` seconds (one starting every ``--cut-step``
+  seconds, and one ending at the excerpt's end) cut out of the score
+  (:func:`pipeline.core.midi.cut_window`: notes struck in it, clipped at its end, the pedal
+  clipped) and performed on its own, as a user's window is: the lowest and the median F1.
 
 Pieces marked ``held_out`` are never used for tuning; the summary gives them apart.
 Takes about a minute per 30 s of music and hand scale on one core.
@@ -29,7 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
-from pipeline.core.midi import piano_roll
+from pipeline.core.midi import cut_window, piano_roll
 from pipeline.core.piano import pitch_name
 from pipeline.data.dataset import FPS
 from pipeline.data.pieces import load_piece
@@ -87,6 +92,42 @@ def window_f1(joints: np.ndarray, held: np.ndarray, window_s: float) -> float | 
     return lowest
 
 
+def cut_windows(score: Score, length_s: float, step_s: float) -> list[tuple[float, Score]]:
+    """``(start, window)`` for every window of ``length_s`` seconds cut out of ``score`` (starts
+    every ``step_s`` seconds from its first onset, and one window ending at its last onset),
+    each holding the notes struck in it; a score shorter than ``length_s`` is one window."""
+    notes = score.notes
+    if not len(notes):
+        return []
+    first, last = float(notes.onset_s.min()), float(notes.onset_s.max())
+    starts = list(np.arange(first, max(last - length_s, first) + 1e-9, step_s))
+    if last - length_s > starts[-1] + 1e-6:
+        # The piece's last notes get a window too (it ends just after the last onset).
+        starts.append(last - length_s + 1e-3)
+    out = []
+    for start in starts:
+        keep, part, sustain = cut_window(notes, score.sustain, start, start + length_s)
+        if not len(part):
+            continue
+        hands = None if score.hands is None else np.asarray(score.hands)[keep]
+        out.append(
+            (float(start), Score(score.name, score.composer, part, hands=hands, sustain=sustain))
+        )
+    return out
+
+
+def cut_window_f1(
+    score: Score, scale: float, length_s: float, step_s: float, seed: int
+) -> list[tuple[float, float]]:
+    """``(start, F1)`` of each window of ``score`` performed on its own."""
+    out = []
+    for start, window in cut_windows(score, length_s, step_s):
+        played = perform_score(window, hand_scale=scale, seed=seed)
+        if played.f1 is not None:
+            out.append((start, played.f1))
+    return out
+
+
 def worst_notes(played, report, count: int) -> list[str]:
     """The ``count`` notes with the most missed frames, one line each."""
     order = np.argsort(-report.missed_frames, kind="stable")[:count]
@@ -109,7 +150,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window-s", type=float, default=5.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--details", type=int, default=0, help="print the N worst notes")
+    parser.add_argument(
+        "--cut-windows",
+        type=float,
+        default=0.0,
+        help="also perform every window of this many seconds (at least 5) cut from the score",
+    )
+    parser.add_argument("--cut-step", type=float, default=2.5, help="seconds between windows")
     args = parser.parse_args(argv)
+    if args.cut_windows and not (args.cut_windows >= 5.0 and args.cut_step > 0):
+        parser.error("--cut-windows needs at least 5 s and --cut-step above 0")
     scales = [float(s) for s in args.hand_scales.split(",")]
 
     rows = []
@@ -132,7 +182,10 @@ def main(argv: list[str] | None = None) -> int:
             held = piano_roll(played.notes, FPS, len(played.joints))
             worst = window_f1(played.joints, held, args.window_s)
             s = report.scores
-            rows.append((kind, name, scale, held_out, s.f1, worst))
+            cut = []
+            if args.cut_windows:
+                cut = cut_window_f1(score, scale, args.cut_windows, args.cut_step, args.seed)
+            rows.append((kind, name, scale, held_out, s.f1, worst, [f for _, f in cut]))
             mark = " (held out)" if held_out else ""
             took = time.perf_counter() - t0
             print(
@@ -147,6 +200,14 @@ def main(argv: list[str] | None = None) -> int:
                 f"{int(art.released.sum())}, unplayable {int((~art.played).sum())}",
                 flush=True,
             )
+            if cut:
+                start, lowest = min(cut, key=lambda c: c[1])
+                median = statistics.median(f for _, f in cut)
+                print(
+                    f"         {len(cut)} windows of {args.cut_windows:g} s cut from the score: "
+                    f"F1 lowest {lowest:.4f} (from {start:.1f} s), median {median:.4f}",
+                    flush=True,
+                )
             for line in worst_notes(played, report, args.details):
                 print(f"           {line}")
     print(f"\n{len(rows)} performances in {time.perf_counter() - started:.0f} s")
@@ -154,14 +215,30 @@ def main(argv: list[str] | None = None) -> int:
         chosen = [r for r in rows if r[3] == keep]
         if not chosen:
             continue
-        f1 = [r[4] for r in chosen]
-        worst = [r[5] for r in chosen if r[5] is not None]
-        print(
-            f"{label:9s} {len(chosen):3d} performances: F1 min {min(f1):.4f} median "
-            f"{statistics.median(f1):.4f}; worst {args.window_s:g} s window {min(worst):.4f}; "
-            f"below 0.97: {sum(v < 0.97 for v in f1)}"
-        )
+        for scale in scales:
+            mine = [r for r in chosen if r[2] == scale]
+            if mine:
+                print(f"{label:9s} hand {scale:.1f}: {_summary(mine, args.window_s)}")
+        print(f"{label:9s} all:      {_summary(chosen, args.window_s)}")
     return 0
+
+
+def _summary(rows, window_s: float) -> str:
+    """One line of figures over benchmark rows ``(kind, name, scale, held_out, f1, worst
+    window, cut-window F1s)``."""
+    f1 = [r[4] for r in rows]
+    worst = [r[5] for r in rows if r[5] is not None]
+    line = (
+        f"{len(rows):3d} performances: F1 min {min(f1):.4f} median {statistics.median(f1):.4f}; "
+        f"worst {window_s:g} s window {min(worst):.4f}; below 0.97: {sum(v < 0.97 for v in f1)}"
+    )
+    cut = [f for r in rows for f in r[6]]
+    if cut:
+        line += (
+            f"; {len(cut)} cut windows: lowest {min(cut):.4f}, median "
+            f"{statistics.median(cut):.4f}, below 0.97: {sum(v < 0.97 for v in cut)}"
+        )
+    return line
 
 
 if __name__ == "__main__":

@@ -60,6 +60,7 @@ from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_
 from pipeline.core.midi import Notes, Pedal, cut_window, piano_roll, read_midi, write_midi
 from pipeline.core.progress import Progress, no_progress
 from pipeline.core.rotations import matrix_to_axis_angle
+from pipeline.core.skeleton import SIDES
 from pipeline.data.dataset import (
     FPS,
     METADATA_FILE,
@@ -71,7 +72,7 @@ from pipeline.data.dataset import (
 )
 from pipeline.synthetic.exercises import Exercise, exercise_program
 from pipeline.synthetic.pianist.performer import Plan, plan_performance
-from pipeline.synthetic.pianist.pose_solver import SIDES, SolverWeights, solve_poses
+from pipeline.synthetic.pianist.pose_solver import SolverWeights, solve_poses
 
 __all__ = [
     "CORPUS_SOLVER",
@@ -591,6 +592,23 @@ class _Window:
     centre: NDArray[np.float64]
     betas: NDArray[np.float64]
     held: NDArray[np.bool_]  # (W, 88)
+    press_z: NDArray[np.float64]  # (W, 2, 5)
+    down: NDArray[np.bool_]  # (W, 2, 5)
+
+
+def _window(plan: Plan, part: slice, betas: NDArray[np.float64], held) -> _Window:
+    """The frames ``part`` of ``plan`` as a solver's window; ``held`` is the piece's (F, 88)
+    piano roll."""
+    return _Window(
+        plan.tips[part],
+        plan.weights[part],
+        plan.pressing[part],
+        plan.centre[part],
+        betas,
+        held[part],
+        plan.press_z[part],
+        plan.down[part],
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -613,7 +631,17 @@ def _solve_window(window: _Window, solver: CorpusSolver, device: str = "cpu") ->
 def _solve_once(window: _Window, weights: SolverWeights, device: str) -> _Solved:
     w = window
     models = _models(device)
-    poses = solve_poses(w.tips, w.weights, w.pressing, w.centre, models, w.betas, solver=weights)
+    poses = solve_poses(
+        w.tips,
+        w.weights,
+        w.pressing,
+        w.centre,
+        models,
+        w.betas,
+        press_z=w.press_z,
+        down=w.down,
+        solver=weights,
+    )
     f1 = key_press_scores_during_notes(motion_pressed_keys(poses.joints), w.held).f1
     return _Solved(poses.dofs, f1, retried=False)
 
@@ -829,14 +857,7 @@ def perform_score(
     with _one_torch_thread():
         for start, end in windows:
             part = slice(start, end)
-            window = _Window(
-                plan.tips[part],
-                plan.weights[part],
-                plan.pressing[part],
-                plan.centre[part],
-                job.betas,
-                held[part],
-            )
+            window = _window(plan, part, job.betas, held)
             parts.append(_solve_window(window, solver, device).dofs)
         dofs = _blend(parts, windows, job.frames)
         joints, _ = _joints_and_params(dofs, job.betas)
@@ -1053,14 +1074,7 @@ class _Performer:
             self.solved[job.index] = {}
             for w, (start, end) in enumerate(windows):
                 part = slice(start, end)
-                window = _Window(
-                    plan.tips[part],
-                    plan.weights[part],
-                    plan.pressing[part],
-                    plan.centre[part],
-                    job.betas,
-                    held[part],
-                )
+                window = _window(plan, part, job.betas, held)
                 yield job.index, w, window
 
     def _run_pool(self) -> None:

@@ -39,6 +39,11 @@ RELEASE_LEAD_S = 0.05
 LEAP_BASE_S = 0.04
 LEAP_SPEED_M_S = 2.0
 MIN_HOLD_S = 0.02
+FULL_HAND = 4
+FULL_HAND_SPAN = 0.92
+"""A hand holding ``FULL_HAND`` or more notes opens each pair of its fingers to at most this
+fraction of the pair's own limit: the fingers between share the spread (the hand model at hand
+scale 0.9 holds no five-note octave, whose spans are 96-97 % of the limits; at 1.0, 86-88 %)."""
 
 
 @dataclass(frozen=True)
@@ -255,6 +260,8 @@ def _fits(chord, mx, fingers, scale, costs) -> bool:
     f = fingers[chord].astype(int)
     if len(set(f)) < len(f):
         return False
+    if len(chord) >= FULL_HAND:
+        scale = scale * FULL_HAND_SPAN
     for a in range(len(chord)):
         for b in range(a + 1, len(chord)):
             if not reachable(mx[chord[a]], f[a], mx[chord[b]], f[b], scale, costs=costs):

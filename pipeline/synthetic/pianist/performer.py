@@ -12,6 +12,7 @@ from pipeline.core.hand_model import HandModel
 from pipeline.core.midi import Notes
 from pipeline.core.piano import GRAND, PianoGeometry
 from pipeline.core.progress import Progress, no_progress
+from pipeline.core.skeleton import SIDES
 from pipeline.synthetic.pianist.articulation import (
     Articulation,
     as_played,
@@ -22,7 +23,7 @@ from pipeline.synthetic.pianist.articulation import (
 )
 from pipeline.synthetic.pianist.fingering_plan import plan_fingering
 from pipeline.synthetic.pianist.hands import split_hands
-from pipeline.synthetic.pianist.pose_solver import SIDES, HandPoses, SolverWeights, solve_poses
+from pipeline.synthetic.pianist.pose_solver import HandPoses, SolverWeights, solve_poses
 from pipeline.synthetic.pianist.trajectory import TouchParams, hand_targets
 
 
@@ -89,6 +90,8 @@ def perform(
         plan.centre,
         models,
         betas,
+        press_z=plan.press_z,
+        down=plan.down,
         solver=solver,
         progress=_scaled(progress, 0.1, 1.0),
     )
@@ -118,8 +121,11 @@ class Plan:
     articulation
         The notes as performed (chords rolled, held notes released where a hand cannot keep
         them; :mod:`pipeline.synthetic.pianist.articulation`), in the order of the score's notes:
-        the
-        performance's MIDI.
+        the performance's MIDI.
+    press_z, down
+        (F, 2, 5) the press depth's height (m) of the key each pressing fingertip plays (NaN
+        where none) and whether that key must be down
+        (:attr:`~pipeline.synthetic.pianist.trajectory.HandTargets.press_z`).
     """
 
     tips: NDArray[np.float64]
@@ -129,6 +135,8 @@ class Plan:
     hands: NDArray[np.int8]
     fingers: NDArray[np.int8]
     articulation: Articulation
+    press_z: NDArray[np.float64]
+    down: NDArray[np.bool_]
 
     @property
     def notes(self) -> Notes:
@@ -168,6 +176,8 @@ def plan_performance(
     weights = np.zeros((frames, 2, 5))
     pressing = np.zeros((frames, 2, 5), dtype=bool)
     centre = np.zeros((frames, 2, 3))
+    press_z = np.full((frames, 2, 5), np.nan)
+    down = np.zeros((frames, 2, 5), dtype=bool)
     for hand in (0, 1):
         mine = np.flatnonzero((hands == hand) & articulation.played)
         targets = hand_targets(
@@ -184,7 +194,8 @@ def plan_performance(
         )
         tips[:, hand], weights[:, hand] = targets.tips, targets.active
         pressing[:, hand], centre[:, hand] = targets.pressing, targets.centre
-    return Plan(tips, weights, pressing, centre, hands, fingers, articulation)
+        press_z[:, hand], down[:, hand] = targets.press_z, targets.down
+    return Plan(tips, weights, pressing, centre, hands, fingers, articulation, press_z, down)
 
 
 def _articulate(notes: Notes, hands, hand_scale: float, geometry: PianoGeometry) -> Articulation:

@@ -9,6 +9,10 @@ millimetres and radians:
   count most, resting fingers a little);
 - a barrier that keeps fingertips that are not pressing from going lower than their targets
   (which never press a key), and one that keeps the hands' wrists apart;
+- a barrier on the side of the press depth a pressing fingertip must be: below it while its
+  note sounds, above it in the frames just before the onset and after the offset (the target
+  there lies a millimetre or so beyond the depth, less than the fingertip's error in a quick
+  stroke);
 - a prior toward a relaxed, curved hand and toward the wrist placement a pianist's forearm gives
   (height over the keys, the yaw of a forearm coming from the player's elbow);
 - joint limits (a barrier inside the optimisation, an exact clamp after it);
@@ -31,7 +35,6 @@ from pipeline.core.progress import Progress, no_progress
 from pipeline.core.skeleton import FINGERTIPS
 
 LEFT, RIGHT = 0, 1
-SIDES = ("left", "right")
 
 RELAXED = {
     "thumb_cmc_abd": 0.30,
@@ -67,6 +70,8 @@ class SolverWeights:
     wrist_turn_acceleration: float = 3000.0
     hands_apart: float = 50.0
     hands_apart_m: float = 0.07
+    key_depth: float = 5000.0
+    key_depth_margin: float = 0.0005
     iterations: int = 300
 
 
@@ -105,6 +110,8 @@ def solve_poses(
     models: tuple[HandModel, HandModel],
     betas: NDArray[np.float64],
     *,
+    press_z: NDArray[np.float64] | None = None,
+    down: NDArray[np.bool_] | None = None,
     solver: SolverWeights | None = None,
     progress: Progress | None = None,
 ) -> HandPoses:
@@ -125,6 +132,10 @@ def solve_poses(
         The left and the right hand model, float64.
     betas
         (2, 10) shape coefficients of each hand.
+    press_z, down
+        (F, 2, 5) the height (m) of the press depth of the key under each pressing fingertip
+        (NaN where none) and whether the key must be down there (else up); ``None``: no
+        barrier.
     """
     solver = solver or SolverWeights()
     progress = progress or no_progress()
@@ -133,6 +144,7 @@ def solve_poses(
     weight = _tip_weights(weights, pressing, solver, device)
     press = torch.as_tensor(pressing, device=device)
     beta = torch.as_tensor(betas, dtype=torch.float64, device=device)
+    depth = _key_depth(press_z, down, target.shape[:3], device)
     dofs = _initial_dofs(models, beta, target, centre, device)
     yaw = _forearm_yaw(torch.as_tensor(centre, dtype=torch.float64, device=device))
     lo, hi = dof_limits(torch.float64, device)
@@ -153,6 +165,7 @@ def solve_poses(
         optimiser.zero_grad()
         joints = _forward(models, dofs, beta)
         loss = _loss(dofs, joints, target, weight, press, yaw, relaxed, lo, hi, solver)
+        loss = loss + _key_depth_loss(joints, depth, solver) / dofs.shape[0]
         loss.backward()
         state["evaluations"] += 1
         progress(min(state["evaluations"] / (1.3 * solver.iterations), 1.0), "solving poses")
@@ -180,6 +193,32 @@ def _tip_weights(weights, pressing, solver: SolverWeights, device) -> torch.Tens
     press = torch.as_tensor(pressing, dtype=torch.float64, device=device)
     weight = solver.resting_tip + (solver.active_tip - solver.resting_tip) * active
     return torch.where(press > 0, torch.full_like(weight, solver.pressing_tip), weight)
+
+
+def _key_depth(press_z, down, shape, device):
+    """``(press_z, sign)`` tensors of shape (F, 2, 5): the press depth's height (0 where none)
+    and +1 where the fingertip must be below it, -1 above, 0 free; ``None`` without depths."""
+    if press_z is None or down is None:
+        return None
+    z = np.asarray(press_z, dtype=np.float64).reshape(shape)
+    below = np.asarray(down, dtype=bool).reshape(shape)
+    known = np.isfinite(z)
+    sign = np.where(known, np.where(below, 1.0, -1.0), 0.0)
+    return (
+        torch.as_tensor(np.where(known, z, 0.0), dtype=torch.float64, device=device),
+        torch.as_tensor(sign, dtype=torch.float64, device=device),
+    )
+
+
+def _key_depth_loss(joints, depth, solver: SolverWeights) -> torch.Tensor | float:
+    """Squared millimetres by which pressing fingertips lie on the wrong side of the press
+    depth, ``key_depth_margin`` counted in (the key must be clearly down or up)."""
+    if depth is None:
+        return 0.0
+    press_z, sign = depth
+    z = joints[:, :, FINGERTIPS, 2]
+    wrong = torch.relu(sign * (z - press_z) * 1000.0 + solver.key_depth_margin * 1000.0)
+    return solver.key_depth * torch.sum(torch.where(sign != 0, wrong, 0.0) ** 2)
 
 
 def _forward(models, dofs: torch.Tensor, betas: torch.Tensor) -> torch.Tensor:

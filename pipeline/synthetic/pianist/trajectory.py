@@ -69,12 +69,18 @@ class HandTargets:
     centre
         (F, 3) the hand's reference point: lateral position of the middle finger, the mean
         depth of its targets, at key level.
+    press_z, down
+        (F, 5) the press depth's height (m) of the key a pressing finger plays (NaN where the
+        finger is not pressing), and whether the key must be down at that frame (the note
+        sounds) or up (the frames just before its onset and after its offset).
     """
 
     tips: NDArray[np.float64]
     pressing: NDArray[np.bool_]
     active: NDArray[np.float64]
     centre: NDArray[np.float64]
+    press_z: NDArray[np.float64]
+    down: NDArray[np.bool_]
 
 
 def hand_targets(
@@ -107,6 +113,8 @@ def hand_targets(
     tips = np.empty((len(times_s), 5, 3))
     pressing = np.zeros((len(times_s), 5), dtype=bool)
     active = np.zeros((len(times_s), 5))
+    press_z = np.full((len(times_s), 5), np.nan)
+    down = np.zeros((len(times_s), 5), dtype=bool)
     for f in range(1, 6):
         mine = np.flatnonzero(finger == f)
         mine = mine[np.argsort(onset_s[mine], kind="stable")]
@@ -118,7 +126,10 @@ def hand_targets(
         tips[:, f - 1] = _interpolate(keys, times_s)
         pressing[:, f - 1] = _pressing(times_s, onset_s[mine], offset_s[mine], touch)
         active[:, f - 1] = _activity(times_s, onset_s[mine], offset_s[mine], touch)
-    return HandTargets(tips=tips, pressing=pressing, active=active, centre=centre)
+        press_z[:, f - 1], down[:, f - 1] = _press_depths(
+            times_s, onset_s[mine], offset_s[mine], key[mine], touch, geometry
+        )
+    return HandTargets(tips, pressing, active, centre, press_z, down)
 
 
 def _natural_offsets(hand: int, scale: float, touch: TouchParams) -> NDArray[np.float64]:
@@ -242,6 +253,29 @@ def _pressing(times_s, onset_s, offset_s, touch) -> NDArray[np.bool_]:
     for onset, offset in zip(onset_s, offset_s, strict=True):
         down |= (times_s >= onset - touch.precise_s) & (times_s < offset + touch.precise_s)
     return down
+
+
+def _press_depths(times_s, onset_s, offset_s, key, touch: TouchParams, geometry):
+    """(F,) the press depth's height (m) of the key nearest in time within
+    ``TouchParams.precise_s`` of one of this finger's notes (NaN elsewhere), and (F,) bool
+    whether that note sounds at the frame (``onset <= t < offset``, as the piano roll counts).
+
+    The nearest note decides a frame between two: the key just released and the key about to
+    be struck may lie at different heights (a white and a black key)."""
+    press_z = np.full(len(times_s), np.nan)
+    down = np.zeros(len(times_s), dtype=bool)
+    nearest = np.full(len(times_s), np.inf)
+    depth = key_top_z(key, geometry=geometry) - geometry.press_threshold
+    for onset, offset, z in zip(onset_s, offset_s, np.atleast_1d(depth), strict=True):
+        lo, hi = np.searchsorted(times_s, [onset - touch.precise_s, offset + touch.precise_s])
+        t = times_s[lo:hi]
+        inside = (t >= onset) & (t < offset)
+        distance = np.where(inside, 0.0, np.maximum(onset - t, t - offset))
+        closer = distance < nearest[lo:hi]
+        nearest[lo:hi] = np.where(closer, distance, nearest[lo:hi])
+        press_z[lo:hi] = np.where(closer, z, press_z[lo:hi])
+        down[lo:hi] = np.where(closer, inside, down[lo:hi])
+    return press_z, down
 
 
 def _activity(times_s, onset_s, offset_s, touch: TouchParams) -> NDArray[np.float64]:

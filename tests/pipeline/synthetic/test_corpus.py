@@ -184,9 +184,7 @@ def test_the_corpus_plans_and_solves_as_perform_does():
     solver = SolverWeights(iterations=15)
     reference = perform(notes, np.arange(frames) / 59.94, hands=hands, betas=betas, solver=solver)
     plan = corpus._plan(notes, hands, frames, 1.0)
-    window = corpus._Window(
-        plan.tips, plan.weights, plan.pressing, plan.centre, betas, piano_roll(notes, 59.94, frames)
-    )
+    window = corpus._window(plan, slice(0, frames), betas, piano_roll(notes, 59.94, frames))
     solved = corpus._solve_window(window, corpus.CorpusSolver(first=solver, retry=None))
     np.testing.assert_array_equal(plan.fingers, reference.fingers)
     np.testing.assert_allclose(solved.dofs, reference.poses.dofs, atol=1e-9)
