@@ -285,17 +285,15 @@ def _import_keypoints(args: argparse.Namespace) -> int:
 def _write_keypoints(capture, arrays, verb: str) -> int:
     """Merge ``arrays`` into the session's keypoints2d.npz (other cameras kept) and name it,
     holding the session's write lock (the session read again under it)."""
-    from pipeline.data.session import load_session, save_session
+    from pipeline.data.keypoints2d import merge_keypoints2d, name_keypoints2d
+    from pipeline.data.session import load_session
     from pipeline.data.session_lock import session_lock
-    from pipeline.reconstruction.detect import merge_keypoints2d
 
     holder = "main.py detect" if verb == "detected" else "main.py import-keypoints"
     with session_lock(capture.session.root, holder):
         session = load_session(capture.session.root)
         target = merge_keypoints2d(session, arrays)
-        if session.keypoints2d is None:
-            session.keypoints2d = target.name
-            save_session(session)
+        name_keypoints2d(session.root, target.name)
     frames = sum(len(arrays[camera][0]) for camera in arrays)
     print(
         f"main.py: {verb} keypoints of {len(arrays)} cameras ({frames} frames) into {target}",

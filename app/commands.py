@@ -13,7 +13,8 @@ from PySide6.QtGui import QUndoCommand
 from pipeline.data.session import SyncOffsets
 
 if TYPE_CHECKING:
-    from app.document import DetectionKey, SessionDocument
+    from app.document import SessionDocument
+    from pipeline.data.overrides import DetectionKey
 
 _CAMERA_OFFSET_ID = 1
 _MIDI_OFFSET_ID = 2

@@ -32,19 +32,29 @@ from numpy.typing import NDArray
 from PySide6.QtCore import QObject, Signal
 from PySide6.QtGui import QUndoStack
 
+from app.commands import (
+    RecoverEdits,
+    SetAnnotation,
+    SetCameraOffset,
+    SetMidiOffset,
+    SetOffsets,
+    SetOverrides,
+)
 from pipeline.core import json_limits
 from pipeline.core.atomic import atomic_write_text
 from pipeline.core.errors import InputError
+from pipeline.core.skeleton import HANDS, JOINTS
 from pipeline.data.capture import Capture, load_capture
+from pipeline.data.keypoints2d import name_keypoints2d
+from pipeline.data.layout import KEYPOINTS2D_FILE
+from pipeline.data.overrides import OVERRIDES_KEY, DetectionKey, overrides_to_json, read_overrides
 from pipeline.data.session import FILENAME, SyncOffsets, save_session, session_from_dict
 from pipeline.data.session_lock import SessionLock, SessionLocked
 
 AUTOSAVE_NAME = f".{FILENAME}.autosave"
-OVERRIDES_KEY = "overrides"
 ANNOTATIONS_KEY = "annotations"
 
 # (camera, common frame, hand, joint)
-DetectionKey = tuple[str, int, int, int]
 
 
 def autosave_path(session_root: str | os.PathLike[str]) -> Path:
@@ -88,7 +98,7 @@ class SessionDocument(QObject):
     def __init__(self, capture: Capture, parent: QObject | None = None) -> None:
         super().__init__(parent)
         self._capture = dataclasses.replace(capture, session=copy.deepcopy(capture.session))
-        self._overrides = _overrides_from_session(self._capture.session.extra)
+        self._overrides = read_overrides(self._capture.session)
         self._annotations = _annotations_from_session(self._capture.session.extra)
         self.undo_stack = QUndoStack(self)
         self.undo_stack.cleanChanged.connect(self._clean_changed)
@@ -175,7 +185,7 @@ class SessionDocument(QObject):
 
     def override_masks(self, frame_count: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """``(force_in, force_out)``, each ``(C, F, 2, 21)`` bool, for ``frame_count`` frames."""
-        shape = (len(self.cameras), frame_count, 2, 21)
+        shape = (len(self.cameras), frame_count, HANDS, JOINTS)
         force_in, force_out = np.zeros(shape, bool), np.zeros(shape, bool)
         for (camera, frame, hand, joint), verdict in self._overrides.items():
             if 0 <= frame < frame_count:
@@ -188,8 +198,6 @@ class SessionDocument(QObject):
 
     def set_camera_offset(self, camera: str, frames: float) -> None:
         """Put ``camera``'s video frame ``frames`` at common frame 0 (the reference stays 0)."""
-        from app.commands import SetCameraOffset
-
         if camera not in self.cameras:
             raise KeyError(camera)
         if camera == self.cameras[0]:
@@ -199,16 +207,12 @@ class SessionDocument(QObject):
             self.undo_stack.push(SetCameraOffset(self, camera, old, float(frames)))
 
     def set_midi_offset(self, seconds: float) -> None:
-        from app.commands import SetMidiOffset
-
         old = self.offsets.midi_offset_s
         if float(seconds) != old:
             self.undo_stack.push(SetMidiOffset(self, old, float(seconds)))
 
     def set_offsets(self, offsets: SyncOffsets, text: str = "Auto-sync") -> None:
         """All offsets at once (what auto-sync found), as one command."""
-        from app.commands import SetOffsets
-
         old = copy.deepcopy(self.offsets)
         same = old.camera_offsets == offsets.camera_offsets
         if not same or old.midi_offset_s != offsets.midi_offset_s:
@@ -222,8 +226,6 @@ class SessionDocument(QObject):
 
     def set_overrides(self, keys: list[DetectionKey], verdict: str | None) -> None:
         """The same verdict for many detections, as one command."""
-        from app.commands import SetOverrides
-
         if verdict not in ("in", "out", None):
             raise ValueError(f'a verdict is "in", "out" or None, not {verdict!r}')
         keys = [self._checked_key(key) for key in keys]
@@ -233,8 +235,6 @@ class SessionDocument(QObject):
 
     def set_annotation(self, frame: int, text: str | None) -> None:
         """A note at a common frame; empty text or ``None`` removes it."""
-        from app.commands import SetAnnotation
-
         text = (text or "").strip() or None
         old = self._annotations.get(int(frame))
         if old != text:
@@ -242,7 +242,9 @@ class SessionDocument(QObject):
 
     def _checked_key(self, key: DetectionKey) -> DetectionKey:
         camera, frame, hand, joint = key
-        if camera not in self.cameras or hand not in (0, 1) or not 0 <= joint < 21 or frame < 0:
+        if camera not in self.cameras or not (
+            0 <= hand < HANDS and 0 <= joint < JOINTS and frame >= 0
+        ):
             raise ValueError(f"no such detection: {key}")
         return camera, int(frame), int(hand), int(joint)
 
@@ -267,7 +269,7 @@ class SessionDocument(QObject):
                 self._overrides.pop(key, None)
             else:
                 self._overrides[key] = verdict
-        self.session.extra[OVERRIDES_KEY] = _overrides_to_json(self._overrides, self.cameras)
+        self.session.extra[OVERRIDES_KEY] = overrides_to_json(self._overrides, self.cameras)
         if not self.session.extra[OVERRIDES_KEY]:
             del self.session.extra[OVERRIDES_KEY]
         self.overridesChanged.emit(sorted({key[1] for key in verdicts}))
@@ -283,6 +285,14 @@ class SessionDocument(QObject):
         else:
             self.session.extra.pop(ANNOTATIONS_KEY, None)
         self.annotationsChanged.emit()
+
+    def name_keypoints2d(self) -> None:
+        """Name the new ``keypoints2d.npz`` (detected or imported) as the session's, at once
+        and in ``session.json`` too (that field alone): the stages read it there. Not undoable:
+        the file exists whatever the user undoes."""
+        if self.session.keypoints2d is None:
+            name_keypoints2d(self.root, KEYPOINTS2D_FILE)
+            self.session.keypoints2d = KEYPOINTS2D_FILE
 
     # ------------------------------------------------------------------------------------------
     # Saving
@@ -344,8 +354,6 @@ class SessionDocument(QObject):
         InputError
             The autosave file is unreadable or not a valid session (it is left in place).
         """
-        from app.commands import RecoverEdits
-
         path = autosave_path(self.root)
         if not path.is_file():
             return False
@@ -371,7 +379,7 @@ class SessionDocument(QObject):
                 self.session.extra.pop(key, None)
             else:
                 self.session.extra[key] = copy.deepcopy(state[key])
-        self._overrides = _overrides_from_session(self.session.extra)
+        self._overrides = read_overrides(self.session)
         self._annotations = _annotations_from_session(self.session.extra)
         self.offsetsChanged.emit()
         self.overridesChanged.emit(None)
@@ -388,29 +396,6 @@ def _state_of(session) -> dict[str, Any]:
         OVERRIDES_KEY: copy.deepcopy(session.extra.get(OVERRIDES_KEY)),
         ANNOTATIONS_KEY: copy.deepcopy(session.extra.get(ANNOTATIONS_KEY)),
     }
-
-
-def _overrides_from_session(extra: dict[str, Any]) -> dict[DetectionKey, str]:
-    """The session's ``overrides`` key as a dict (validated by the triangulation stage)."""
-    overrides: dict[DetectionKey, str] = {}
-    value = extra.get(OVERRIDES_KEY) or {}
-    if not isinstance(value, dict):
-        return overrides
-    for camera, items in value.items():
-        for item in items if isinstance(items, list) else []:
-            if isinstance(item, list) and len(item) == 4 and item[3] in ("in", "out"):
-                frame, hand, joint, verdict = item
-                overrides[(camera, int(frame), int(hand), int(joint))] = verdict
-    return overrides
-
-
-def _overrides_to_json(overrides: dict[DetectionKey, str], cameras: list[str]) -> dict[str, list]:
-    table: dict[str, list] = {}
-    for (camera, frame, hand, joint), verdict in sorted(
-        overrides.items(), key=lambda item: (cameras.index(item[0][0]), *item[0][1:])
-    ):
-        table.setdefault(camera, []).append([frame, hand, joint, verdict])
-    return table
 
 
 def _annotations_from_session(extra: dict[str, Any]) -> dict[int, str]:

@@ -933,14 +933,7 @@ class MainWindow(QMainWindow):
         )
 
     def _apply_detection(self, result: ActionResult) -> str:
-        from pipeline.data.session import load_session, save_session
-
-        if self.document.session.keypoints2d is None:
-            # Name the new file in session.json at once (and only that): the stages need it.
-            saved = load_session(self.document.root)
-            saved.keypoints2d = "keypoints2d.npz"
-            save_session(saved)
-            self.document.session.keypoints2d = "keypoints2d.npz"
+        self.document.name_keypoints2d()
         self.data.reload_keypoints()
         return self._apply_result(result)
 

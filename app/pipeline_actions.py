@@ -179,7 +179,8 @@ def detect(
 ) -> ActionResult:
     """Detect 2D hand keypoints in the videos of ``cameras`` (all: ``None``) with an ONNX model;
     the other cameras keep theirs."""
-    from pipeline.reconstruction.detect import merge_keypoints2d, run_detection
+    from pipeline.data.keypoints2d import merge_keypoints2d
+    from pipeline.reconstruction.detect import run_detection
 
     arrays = run_detection(
         capture,
@@ -206,7 +207,7 @@ def import_keypoints(
 ) -> ActionResult:
     """Import the 2D keypoints another tool wrote, camera -> file in ``sources``; the other
     cameras keep theirs."""
-    from pipeline.reconstruction.detect import merge_keypoints2d
+    from pipeline.data.keypoints2d import merge_keypoints2d
     from pipeline.reconstruction.keypoint_import import import_capture_keypoints
 
     arrays = import_capture_keypoints(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -107,3 +108,37 @@ def _fsync_file(path: Path) -> None:
     # Flush to disk before the rename, or a crash could leave an empty file under the new name.
     with open(path, "rb") as handle:
         os.fsync(handle.fileno())
+
+
+def replace_folder(finished: str | os.PathLike[str], target: str | os.PathLike[str]) -> None:
+    """Put the ``finished`` folder at ``target``; a folder there before is removed after.
+
+    ``finished`` must sit on ``target``'s file system (beside it). Where the system can
+    exchange two names in one step (Linux's ``renameat2``), ``target`` is never missing;
+    elsewhere it is missing between two renames, for microseconds.
+    """
+    finished, target = Path(finished), Path(target)
+    if not target.exists():
+        os.replace(finished, target)
+        return
+    if not _exchange(finished, target):
+        old = target.with_name(f".{target.name}.old-{os.getpid()}")
+        os.replace(target, old)
+        os.replace(finished, target)
+        finished = old
+    shutil.rmtree(finished, ignore_errors=True)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (``renameat2(RENAME_EXCHANGE)``); ``False`` where unsupported."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    result = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
+    return result == 0

@@ -1,4 +1,4 @@
-"""2D keypoints: read ``keypoints2d.npz`` and bring every camera onto the common timeline.
+"""2D keypoints: ``keypoints2d.npz`` read, brought onto the common timeline, and written.
 
 The contract's timeline: common frame ``f`` shows frame ``f + offset_c`` of camera ``c``'s video,
 and offsets are generally fractional. Cameras see fingertips move at up to about 1 m/s, so half a
@@ -29,9 +29,11 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.npz_io import read_npz
 from pipeline.core.skeleton import HANDS, JOINTS
+from pipeline.data.layout import KEYPOINTS2D_FILE
 from pipeline.data.session import Session
 from pipeline.data.video import probe_video
 
@@ -447,3 +449,110 @@ def _track_speed(xy: NDArray[np.float64]) -> NDArray[np.float64]:
     with np.errstate(invalid="ignore"):
         both = np.fmin(estimates[0], estimates[1])
     return both
+
+
+# ----------------------------------------------------------------------------------------------
+# Writing
+
+
+def write_keypoints2d(
+    path: str | os.PathLike[str],
+    arrays: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    cameras: Sequence[str],
+) -> Path:
+    """Write the contract's ``keypoints2d.npz`` atomically.
+
+    Parameters
+    ----------
+    path
+        The file to create or replace; its folder must exist.
+    arrays
+        camera -> ``(xy (F_c, 2, 21, 2) px, score (F_c, 2, 21))``.
+    cameras
+        The session's camera order; every one must be in ``arrays`` and no other.
+
+    Stored as float32 ``c/xy`` and ``c/score``. Joints with a score of 0 (or not above it), or
+    with a non-finite coordinate, are stored as NaN xy and score 0.
+
+    Raises
+    ------
+    ValueError
+        A camera missing or extra, arrays of the wrong shapes, or scores outside [0, 1].
+    """
+    missing = [c for c in cameras if c not in arrays]
+    extra = [c for c in arrays if c not in cameras]
+    if missing or extra:
+        raise ValueError(f"keypoints for cameras {missing} missing, {extra} not in the session")
+    content = {}
+    for camera in cameras:
+        xy, score = _contract_arrays(camera, *arrays[camera])
+        content[f"{camera}/xy"] = xy
+        content[f"{camera}/score"] = score
+    path = Path(path)
+    with atomic_path(path, suffix=".npz") as tmp:
+        np.savez_compressed(tmp, **content)
+    return path
+
+
+def merge_keypoints2d(
+    session: Session, arrays: Mapping[str, tuple[np.ndarray, np.ndarray]]
+) -> Path:
+    """Write ``arrays`` into the session's ``keypoints2d.npz``, keeping the other cameras'.
+
+    Parameters
+    ----------
+    session
+        The session; its ``keypoints2d`` file, or ``keypoints2d.npz`` in its folder when it
+        names none (:func:`name_keypoints2d` then names it in ``session.json``).
+    arrays
+        camera -> ``(xy (F_c, 2, 21, 2) px, score (F_c, 2, 21))`` for some of its cameras.
+
+    Returns
+    -------
+    The file written (atomically).
+
+    Raises
+    ------
+    InputError
+        When a camera would be left without keypoints (a new file needs every camera), or the
+        existing file does not fit the session.
+    """
+    target = session.keypoints2d_path or session.root / KEYPOINTS2D_FILE
+    merged = {}
+    if target.is_file():
+        old = load_keypoints2d(target, session.cameras)
+        merged = {camera: (kp.xy, kp.score) for camera, kp in old.items()}
+    merged.update(arrays)
+    missing = [camera for camera in session.cameras if camera not in merged]
+    if missing:
+        raise InputError(target, f"no keypoints for {', '.join(missing)} yet: give every camera")
+    return write_keypoints2d(target, merged, session.cameras)
+
+
+def _contract_arrays(camera: str, xy: np.ndarray, score: np.ndarray):
+    xy = np.array(xy, dtype=np.float32)
+    score = np.array(score, dtype=np.float32)
+    if xy.ndim != 4 or xy.shape[1:] != (HANDS, JOINTS, 2) or score.shape != xy.shape[:3]:
+        raise ValueError(
+            f"camera {camera!r}: xy must be (F, 2, 21, 2) and score (F, 2, 21), "
+            f"got {xy.shape} and {score.shape}"
+        )
+    if np.isnan(score).any() or (score < 0).any() or (score > 1).any():
+        raise ValueError(f"camera {camera!r}: scores must lie in [0, 1]")
+    missing = ~np.isfinite(xy).all(axis=-1) | (score <= 0)
+    xy[missing] = np.nan
+    score[missing] = 0.0
+    return xy, score
+
+
+def name_keypoints2d(session_root: str | os.PathLike[str], name: str = KEYPOINTS2D_FILE) -> bool:
+    """Name ``name`` as the session's 2D keypoints in its ``session.json``, changing nothing
+    else of the file (read again here); ``False`` when it names a file already."""
+    from pipeline.data.session import load_session, save_session
+
+    saved = load_session(session_root)
+    if saved.keypoints2d is not None:
+        return False
+    saved.keypoints2d = name
+    save_session(saved)
+    return True

@@ -54,13 +54,11 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from pipeline.core.atomic import atomic_path
 from pipeline.core.errors import InputError
 from pipeline.core.progress import Progress, no_progress
 from pipeline.core.skeleton import HANDS, JOINTS
 from pipeline.data.calibration import check_image_size
 from pipeline.data.capture import Capture
-from pipeline.data.session import Session
 from pipeline.data.video import VideoReader
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -1117,95 +1115,3 @@ def _checked_videos(capture: Capture, names: Sequence[str]) -> dict[str, Path]:
         check_image_size(capture.calibration[name], width, height, path, session.calibration_path)
         videos[name] = path
     return videos
-
-
-def write_keypoints2d(
-    path: str | os.PathLike[str],
-    arrays: Mapping[str, tuple[np.ndarray, np.ndarray]],
-    cameras: Sequence[str],
-) -> Path:
-    """Write the contract's ``keypoints2d.npz`` atomically.
-
-    Parameters
-    ----------
-    path
-        The file to create or replace; its folder must exist.
-    arrays
-        camera -> ``(xy (F_c, 2, 21, 2) px, score (F_c, 2, 21))``.
-    cameras
-        The session's camera order; every one must be in ``arrays`` and no other.
-
-    Stored as float32 ``c/xy`` and ``c/score``. Joints with a score of 0 (or not above it), or
-    with a non-finite coordinate, are stored as NaN xy and score 0.
-
-    Raises
-    ------
-    ValueError
-        A camera missing or extra, arrays of the wrong shapes, or scores outside [0, 1].
-    """
-    missing = [c for c in cameras if c not in arrays]
-    extra = [c for c in arrays if c not in cameras]
-    if missing or extra:
-        raise ValueError(f"keypoints for cameras {missing} missing, {extra} not in the session")
-    content = {}
-    for camera in cameras:
-        xy, score = _contract_arrays(camera, *arrays[camera])
-        content[f"{camera}/xy"] = xy
-        content[f"{camera}/score"] = score
-    path = Path(path)
-    with atomic_path(path, suffix=".npz") as tmp:
-        np.savez_compressed(tmp, **content)
-    return path
-
-
-def merge_keypoints2d(
-    session: Session, arrays: Mapping[str, tuple[np.ndarray, np.ndarray]]
-) -> Path:
-    """Write ``arrays`` into the session's ``keypoints2d.npz``, keeping the other cameras'.
-
-    Parameters
-    ----------
-    session
-        The session; its ``keypoints2d`` file, or ``keypoints2d.npz`` in its folder when it
-        names none (naming it in ``session.json`` is the caller's part).
-    arrays
-        camera -> ``(xy (F_c, 2, 21, 2) px, score (F_c, 2, 21))`` for some of its cameras.
-
-    Returns
-    -------
-    The file written (atomically).
-
-    Raises
-    ------
-    InputError
-        When a camera would be left without keypoints (a new file needs every camera), or the
-        existing file does not fit the session.
-    """
-    from pipeline.data.keypoints2d import load_keypoints2d
-
-    target = session.keypoints2d_path or session.root / "keypoints2d.npz"
-    merged = {}
-    if target.is_file():
-        old = load_keypoints2d(target, session.cameras)
-        merged = {camera: (kp.xy, kp.score) for camera, kp in old.items()}
-    merged.update(arrays)
-    missing = [camera for camera in session.cameras if camera not in merged]
-    if missing:
-        raise InputError(target, f"no keypoints for {', '.join(missing)} yet: give every camera")
-    return write_keypoints2d(target, merged, session.cameras)
-
-
-def _contract_arrays(camera: str, xy: np.ndarray, score: np.ndarray):
-    xy = np.array(xy, dtype=np.float32)
-    score = np.array(score, dtype=np.float32)
-    if xy.ndim != 4 or xy.shape[1:] != (HANDS, JOINTS, 2) or score.shape != xy.shape[:3]:
-        raise ValueError(
-            f"camera {camera!r}: xy must be (F, 2, 21, 2) and score (F, 2, 21), "
-            f"got {xy.shape} and {score.shape}"
-        )
-    if np.isnan(score).any() or (score < 0).any() or (score > 1).any():
-        raise ValueError(f"camera {camera!r}: scores must lie in [0, 1]")
-    missing = ~np.isfinite(xy).all(axis=-1) | (score <= 0)
-    xy[missing] = np.nan
-    score[missing] = 0.0
-    return xy, score

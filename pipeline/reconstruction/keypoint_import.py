@@ -174,7 +174,7 @@ def import_capture_keypoints(
     -------
     dict
         camera -> ``(xy, score)`` for the cameras in ``sources``, in the session's order; for
-        :func:`pipeline.reconstruction.detect.write_keypoints2d` once every camera has its arrays.
+        :func:`pipeline.data.keypoints2d.write_keypoints2d` once every camera has its arrays.
     """
     progress = progress or no_progress()
     session = capture.session

@@ -66,6 +66,7 @@ from pipeline.data.keypoints2d import (
     trim_to_videos,
 )
 from pipeline.data.layout import KEYPOINTS3D_FILE, results_file
+from pipeline.data.overrides import Verdict, checked_entries, session_entries
 from pipeline.data.session import Session
 
 __all__ = [
@@ -117,8 +118,6 @@ _REAL = np.float32
 #: rounding leaves about 1e-7 in that of a rank-2 one; two views 1 degree apart give 1e-5.
 _SINGULAR = 1e-6
 _UNDISTORT_TOLERANCE2 = UNDISTORT_TOLERANCE_PX**2
-_OVERRIDES_KEY = "overrides"
-_ENTRY_LAYOUT = '[frame, hand, joint, "in" | "out"]'
 
 
 # ----------------------------------------------------------------------------------------------
@@ -218,15 +217,13 @@ def overrides_from_entries(
     Raises
     ------
     InputError
-        Naming ``source`` for an entry that is not five values, an unknown camera, a frame that
-        is not a whole number, a hand other than 0 / 1, a joint outside 0..20, or a verdict other
-        than "in" / "out".
+        Naming ``source`` for a malformed entry (:func:`pipeline.data.overrides.checked_entry`).
     """
     cameras = list(cameras)
     overrides = DetectionOverrides.none(len(cameras), frame_count)
     warnings = []
-    for number, entry in enumerate(entries):
-        camera, frame, hand, joint, verdict = _checked_entry(entry, cameras, source, number)
+    for number, (key, verdict) in enumerate(checked_entries(entries, cameras, source)):
+        camera, frame, hand, joint = key
         if not 0 <= frame < frame_count:
             warnings.append(
                 f"override {number} ({camera}, frame {frame}) lies outside the {frame_count} "
@@ -234,63 +231,23 @@ def overrides_from_entries(
             )
             continue
         index = (cameras.index(camera), frame, hand, joint)
-        overrides.force_in[index] = verdict == "in"
-        overrides.force_out[index] = verdict == "out"
+        overrides.force_in[index] = verdict == Verdict.IN
+        overrides.force_out[index] = verdict == Verdict.OUT
     return overrides, warnings
-
-
-def _checked_entry(entry: Any, cameras: list[str], source, number: int):
-    def refuse(problem: str) -> InputError:
-        text = repr(entry)
-        shown = text if len(text) <= 40 else text[:37] + "..."
-        return InputError(source, f"override {number} ({shown}): {problem}")
-
-    if not isinstance(entry, list | tuple) or len(entry) != 5:
-        raise refuse(f"must be [camera, {_ENTRY_LAYOUT[1:]}")
-    camera, frame, hand, joint, verdict = entry
-    if camera not in cameras:
-        raise refuse(f"names a camera that is not in the session ({', '.join(cameras)})")
-    for name, value, high in (
-        ("frame", frame, None),
-        ("hand", hand, 1),
-        ("joint", joint, JOINTS - 1),
-    ):
-        if isinstance(value, bool) or not isinstance(value, int | np.integer):
-            raise refuse(f"{name} must be a whole number")
-        if high is not None and not 0 <= value <= high:
-            raise refuse(f"{name} must lie in 0..{high}")
-    if verdict not in ("in", "out"):
-        raise refuse('the verdict must be "in" or "out"')
-    return camera, int(frame), int(hand), int(joint), verdict
 
 
 def overrides_from_session(
     session: Session, frame_count: int
 ) -> tuple[DetectionOverrides, list[str]]:
-    """The overrides kept in ``session.json``.
-
-    The layout is ``{"overrides": {camera: [[frame, hand, joint, "in" | "out"], ...]}}`` with
-    ``frame`` a common frame; a session without the key has none.
+    """The overrides kept in ``session.json`` (:mod:`pipeline.data.overrides`) as masks.
 
     Raises
     ------
     InputError
-        Naming ``session.json`` when the value is malformed (see :func:`overrides_from_entries`).
+        Naming ``session.json`` when the value is malformed.
     """
-    value = session.extra.get(_OVERRIDES_KEY, {})
-    source = session.json_path
-    if not isinstance(value, dict):
-        raise InputError(
-            source, f"'{_OVERRIDES_KEY}' must map camera names to lists of {_ENTRY_LAYOUT}"
-        )
-    entries = []
-    for camera, items in value.items():
-        if not isinstance(items, list):
-            raise InputError(
-                source, f"'{_OVERRIDES_KEY}.{camera}' must be a list of {_ENTRY_LAYOUT}"
-            )
-        entries += [[camera, *item] if isinstance(item, list) else [camera, item] for item in items]
-    return overrides_from_entries(entries, session.cameras, frame_count, source=source)
+    entries = session_entries(session)
+    return overrides_from_entries(entries, session.cameras, frame_count, source=session.json_path)
 
 
 def auto_threshold_px(image_widths: Sequence[int]) -> NDArray[np.float64]:

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from pipeline.core.atomic import atomic_path, process_alive
+from pipeline.core.atomic import atomic_path, process_alive, replace_folder
 from pipeline.core.errors import InputError
 from pipeline.core.hand_model import HandModel
 from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
@@ -172,7 +172,8 @@ def write_demo_session(
             progress,
         )
         f1 = _f1_ground_truth(temporary, midi_offset_s)
-        _move_into_place(temporary, out)
+        _write_marker(temporary)
+        replace_folder(temporary, out)
     except BaseException:
         shutil.rmtree(temporary, ignore_errors=True)
         raise
@@ -249,39 +250,6 @@ def _marked_files(folder: Path) -> dict[str, list[int]] | None:
 def _write_marker(folder: Path) -> None:
     text = json.dumps({"format": "furelise-demo-marker", "files": _files(folder)})
     (folder / MARKER).write_text(text, encoding="utf-8")
-
-
-def _move_into_place(temporary: Path, out: Path) -> None:
-    """Swap the finished folder in; an older demo session there is removed after.
-
-    Where the system can exchange two names in one step (Linux's ``renameat2``), ``out`` is
-    never missing; elsewhere it is missing between two renames, for microseconds.
-    """
-    _write_marker(temporary)
-    if not out.exists():
-        os.replace(temporary, out)
-        return
-    if not _exchange(temporary, out):
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-        os.replace(temporary, out)
-        temporary = old
-    shutil.rmtree(temporary, ignore_errors=True)
-
-
-def _exchange(a: Path, b: Path) -> bool:
-    """Swap two paths atomically (``renameat2(RENAME_EXCHANGE)``); ``False`` where unsupported."""
-    import ctypes
-    import ctypes.util
-
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        renameat2 = libc.renameat2
-    except (OSError, AttributeError):
-        return False
-    at_fdcwd, rename_exchange = -100, 2
-    result = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
-    return result == 0
 
 
 def _remove_orphans(out: Path) -> None:

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
-from pipeline.core.atomic import atomic_path
+from pipeline.core.atomic import atomic_path, replace_folder
 from pipeline.core.errors import InputError
 from pipeline.core.rotations import matrix_to_axis_angle
 from pipeline.data.calibration import save_calibration
@@ -66,9 +66,7 @@ def session_from_piece(
         folder = Path(scratch) / "session"
         folder.mkdir()
         _write_session(piece, folder, cameras)
-        if out.exists():
-            out.rmdir()
-        os.replace(folder, out)
+        replace_folder(folder, out)
     return out
 
 

@@ -90,6 +90,34 @@ def test_a_bad_override_is_refused(document):
         document.set_override("cam1", 1, 0, 0, "maybe")
 
 
+def test_the_document_and_the_triangulation_read_the_same_overrides(document, tmp_path):
+    from pipeline.reconstruction.triangulation import overrides_from_session
+
+    document.set_overrides([("cam1", 3, 0, 8), ("cam2", 5, 1, 4)], "out")
+    document.set_override("cam0", 2, 1, 20, "in")
+    document.save()
+    reopened = SessionDocument.open(document.root)
+    masks, warnings = overrides_from_session(load_session(document.root), 10)
+    force_in, force_out = reopened.override_masks(10)
+    assert warnings == []
+    assert (masks.force_in == force_in).all() and (masks.force_out == force_out).all()
+    assert force_out.sum() == 2 and force_in[0, 2, 1, 20]
+
+
+@pytest.mark.parametrize(
+    "entries",
+    [{"cam9": [[1, 0, 3, "in"]]}, {"cam1": [[1, 2, 3, "in"]]}, {"cam1": [[1, 0, 3, "maybe"]]}],
+)
+def test_a_session_with_a_malformed_override_is_refused_in_one_line(tmp_path, entries):
+    folder = write_minimal_session(tmp_path / "take", cameras=CAMERAS)
+    data = json.loads((folder / "session.json").read_text())
+    data["overrides"] = entries
+    (folder / "session.json").write_text(json.dumps(data))
+    with pytest.raises(InputError, match=r"session\.json.*override 0") as refused:
+        SessionDocument.open(folder)
+    assert "\n" not in str(refused.value)
+
+
 def test_annotations_are_undoable(document):
     document.set_annotation(30, "left hand slips")
     assert document.annotations == {30: "left hand slips"}

@@ -20,6 +20,7 @@ from pipeline.core.errors import InputError
 from pipeline.core.progress import Cancelled, Progress
 from pipeline.data.calibration import save_calibration
 from pipeline.data.capture import load_capture
+from pipeline.data.keypoints2d import write_keypoints2d
 from pipeline.data.video import VideoWriter
 from pipeline.reconstruction import detect
 from pipeline.reconstruction.detect import (
@@ -36,7 +37,6 @@ from pipeline.reconstruction.detect import (
     load_keypoint_model,
     normalize_images,
     run_detection,
-    write_keypoints2d,
 )
 from tests.sessions import make_calibration, write_minimal_session
 
