@@ -113,14 +113,16 @@ class CorpusSolver:
         Settings for a window whose own key-press F1 falls below ``retry_below_f1`` after the
         first solve (the demo's: 300 iterations); the better of the two is kept. ``None``: never.
     retry_below_f1
-        See ``retry``.
+        See ``retry``. 0.99, the median the repertoire asks for: 120 iterations leave some
+        windows unconverged (a fingertip a millimetre short of its key's press depth), and
+        those are the windows whose F1 falls below it.
     window_s, overlap_s
         Length of the windows and of their overlaps, seconds.
     """
 
     first: SolverWeights = field(default_factory=lambda: SolverWeights(iterations=120))
     retry: SolverWeights | None = field(default_factory=SolverWeights)
-    retry_below_f1: float = 0.975
+    retry_below_f1: float = 0.99
     window_s: float = 12.0
     overlap_s: float = 1.5
 
@@ -134,7 +136,7 @@ class CorpusSolver:
 
 CORPUS_SOLVER = CorpusSolver()
 """The corpus's default: windows of 12 s, 120 iterations, 300 where a window's key-press F1 is
-below 0.975 (``docs/corpus.md`` has the figures)."""
+below 0.99 (``docs/corpus.md`` has the figures)."""
 
 FRAME_MARGIN_S = 0.004
 """Every onset and offset is kept this far from the frame times (see :func:`_clear_of_frames`)."""

@@ -52,6 +52,21 @@ def test_a_smaller_hand_rolls_more_chords_and_misses_none():
     assert rolled[0.9] == 6 and rolled[1.1] == 0
 
 
+def test_a_smaller_hand_rolls_a_five_note_octave_and_misses_none():
+    # C4 E4 G4 A4 C5 in the right hand (every finger, an octave), a bass in the left.
+    pitch = [48, 60, 64, 67, 69, 72]
+    rolled = {}
+    for scale in (0.9, 1.1):
+        _, p = plan([1.0] * 6, [0.8] * 6, pitch, hands=[0, 1, 1, 1, 1, 1], hand_scale=scale)
+        art = p.articulation
+        assert art.played.all() and np.all(p.fingers > 0)
+        rolled[scale] = art.rolled[1:].tolist()
+        assert not art.rolled[0]
+    # The small hand strikes the chord in two groups from the bottom; the large one at once.
+    assert 0 < sum(rolled[0.9]) < 5 and rolled[0.9] == sorted(rolled[0.9])
+    assert not any(rolled[1.1])
+
+
 def test_notes_no_hand_can_reach_stay_in_the_score_and_are_reported():
     # Three notes spanning four octaves at once: one hand must take two of them, two octaves
     # and more apart.

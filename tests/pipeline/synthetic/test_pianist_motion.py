@@ -9,7 +9,9 @@ import torch
 from pipeline.core.hand_dofs import dof_limits
 from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
 from pipeline.core.midi import Notes, piano_roll
+from pipeline.synthetic.corpus import Score, perform_score
 from pipeline.synthetic.pianist.performer import perform
+from pipeline.synthetic.repertoire import two_octave_leaps
 
 FPS = 59.94
 
@@ -72,3 +74,28 @@ def test_each_note_has_a_finger_of_its_hand(played):
     notes, motion = played
     assert set(np.unique(motion.fingers)) <= {1, 2, 3, 4, 5}
     assert len(motion.fingers) == len(notes)
+
+
+def test_both_hands_leap_two_octaves_every_eighth_and_press_every_key():
+    # 112 bpm: each hand crosses two octaves in about 0.13 s between notes; the largest hand
+    # is the hardest (its wrist has the farthest to go from one chord's reach to the next).
+    score = two_octave_leaps(bars=2)
+    played = perform_score(Score("leaps", "test", score.notes, hands=score.hands), hand_scale=1.1)
+    assert played.f1 >= 0.97
+    notes = played.notes
+    pressed = motion_pressed_keys(played.joints)
+    # No note is missed whole: each has its key down in most of its frames.
+    for onset, offset, key in zip(notes.onset_s, notes.offset_s, notes.key, strict=True):
+        frames = pressed[int(np.ceil(onset * FPS)) : int(np.ceil(offset * FPS)), int(key)]
+        assert frames.mean() >= 0.7
+
+
+def test_the_first_and_last_frame_of_every_note_press_its_key(played):
+    # The frames nearest a note's onset and offset (4 ms or more away) are where a fingertip a
+    # millimetre short of its key's press depth loses the frame: they are held to it too.
+    _, motion = played
+    times, notes = motion.times_s, motion.notes
+    pressed = motion_pressed_keys(motion.poses.joints)
+    for onset, offset, key in zip(notes.onset_s, notes.offset_s, notes.key, strict=True):
+        first, last = np.searchsorted(times, onset), np.searchsorted(times, offset) - 1
+        assert pressed[first, int(key)] and pressed[last, int(key)]
