@@ -213,10 +213,23 @@ def shared_worker() -> WorkerProcess:
     return _worker
 
 
+_loader: WorkerProcess | None = None
+
+
+def loader_worker() -> WorkerProcess:
+    """A second worker, for reading an opened session's files into the views' arrays: it runs
+    beside the jobs (a stage can start while a long session is still loading)."""
+    global _loader
+    if _loader is None or not _loader.alive:
+        _loader = WorkerProcess()
+    return _loader
+
+
 @atexit.register
 def _stop_worker() -> None:
-    if _worker is not None:
-        _worker.stop()
+    for worker in (_worker, _loader):
+        if worker is not None:
+            worker.stop()
 
 
 class ProcessJob(QObject):
@@ -231,10 +244,16 @@ class ProcessJob(QObject):
     POLL_MS = 15
 
     def __init__(
-        self, name: str, function: Callable, args: tuple, parent: QObject | None = None
+        self,
+        name: str,
+        function: Callable,
+        args: tuple,
+        parent: QObject | None = None,
+        worker: Callable[[], WorkerProcess] | None = None,
     ) -> None:
         super().__init__(parent)
         self.name, self._function, self._args = name, function, args
+        self._worker_of = worker or shared_worker
         self._worker: WorkerProcess | None = None
         self._task = 0
         self._start = 0.0
@@ -244,7 +263,7 @@ class ProcessJob(QObject):
         self._timer.timeout.connect(self._poll)
 
     def start(self) -> None:
-        self._worker = shared_worker()
+        self._worker = self._worker_of()
         self._start = time.perf_counter()
         self._task = self._worker.submit(self._function, self._args)
         self._timer.start()

@@ -341,6 +341,7 @@ class MainWindow(QMainWindow):
                 self.document.take_lock()
                 self.data = SessionData(self.document, self)
                 self._connect_document()
+                self.data.start_loading()  # the arrays arrive while the user works
             self._fill_views()
         if capture is not None:
             self._add_recent(str(capture.session.root))
@@ -369,6 +370,7 @@ class MainWindow(QMainWindow):
         data.triangulationChanged.connect(self._triangulation_changed)
         data.motionChanged.connect(self._motion_changed)
         data.statusChanged.connect(self._update_stage_label)
+        data.loadedChanged.connect(self._data_loaded)
         data.warning.connect(self.log)
 
     def _undo_text_changed(self, text: str) -> None:
@@ -383,6 +385,8 @@ class MainWindow(QMainWindow):
             self.camera_grid.set_frame_source(None)
             self.frame_source.close()
             self.frame_source = None
+        if self.data is not None:
+            self.data.stop_loading()
         if self.document is not None:
             if not self._keep_autosave:
                 self.document.discard_autosave()
@@ -612,8 +616,17 @@ class MainWindow(QMainWindow):
     # Showing a frame
 
     def is_loaded(self) -> bool:
-        """Whether every view shows the current frame (the videos' frames have arrived)."""
-        return self.document is None or self.camera_grid.is_frame_shown()
+        """Whether every view shows the current frame (the session's arrays and the videos'
+        frames have arrived)."""
+        if self.document is None:
+            return True
+        return self.data.loaded and self.camera_grid.is_frame_shown()
+
+    def _data_loaded(self, loaded: bool) -> None:
+        """The session's arrays arrived (or a read started): frame counts and overlays follow."""
+        if loaded and self.data is not None and self.document is not None:
+            self._fill_after_results()
+            self.show_frame(self.playback.frame)
 
     def show_frame(self, frame: int) -> None:
         """Every view at common frame ``frame``."""
@@ -657,6 +670,8 @@ class MainWindow(QMainWindow):
         self._fingering_timer.start()
 
     def _triangulation_changed(self, frames) -> None:
+        if self.document is None or self.data is None:
+            return  # a read that ended after its session closed
         data = self.data
         result, detections = data.triangulation, data.detections
         if (
@@ -698,6 +713,8 @@ class MainWindow(QMainWindow):
         self.quality_panel.set_rejection_rates(rates)
 
     def _motion_changed(self) -> None:
+        if self.document is None or self.data is None:
+            return  # a read that ended after its session closed
         motion = self.data.motion
         if motion is None:
             self.scene3d.set_motion(None)
@@ -735,12 +752,16 @@ class MainWindow(QMainWindow):
             self.fingering = None
             self.fingering_view.set_fingering(None)
             return
-        fingering = fingering_from_motion(
-            motion.joints, notes, document.session.fps, document.offsets.midi_offset_s
-        )
-        self.fingering = fingering
-        self.fingering_view.set_fingering(fingering)
-        self.fingering_view.set_statistics(fingering_statistics(fingering, notes))
+        midi_offset_s = document.offsets.midi_offset_s
+        read = self.data.fingering_at(midi_offset_s)
+        if read is None:
+            fingering = fingering_from_motion(
+                motion.joints, notes, document.session.fps, midi_offset_s
+            )
+            read = fingering, fingering_statistics(fingering, notes)
+        self.fingering = read[0]
+        self.fingering_view.set_fingering(read[0])
+        self.fingering_view.set_statistics(read[1])
 
     def _show_sync_result(self) -> None:
         result = self.data.sync_result()
@@ -944,9 +965,8 @@ class MainWindow(QMainWindow):
             self.document.set_offsets(result.offsets)
             self._show_sync_result()
         if result.results_changed:
-            with _busy():
-                self.data.reload_results()
-                self._fill_after_results()
+            self.data.reload_results(background=True)
+            self._update_stage_label()
         if result.report is not None:
             self.quality_panel.set_report(result.report)
         return result.lines[0] if result.lines else ""

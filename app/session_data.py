@@ -10,17 +10,24 @@ Triangulate stage runs again), and a stage that finished reloads its result.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from PySide6.QtCore import QObject, Signal
+from PySide6.QtCore import QObject, QTimer, Signal
 
 from app.document import SessionDocument
 from app.hand_meshes import FittedHandMeshes
+from app.jobs import ProcessJob, loader_worker
+from app.session_loader import (
+    Motion,
+    SessionArrays,
+    adopt_arrays,
+    discard_arrays,
+    load_arrays,
+    load_motion,
+)
 from pipeline.core.errors import InputError
-from pipeline.core.metrics import motion_pressed_keys
 from pipeline.data.keypoints2d import Keypoints2D, load_keypoints2d
 from pipeline.data.layout import EVALUATION_FILE, TRUE_JOINTS_FILE, ground_truth_file, results_file
 from pipeline.reconstruction.triangulation import (
@@ -37,25 +44,6 @@ from pipeline.stages import STAGES, Freshness
 MESH_TIP_TOLERANCE_MM = 2.0
 
 
-@dataclass(frozen=True)
-class Motion:
-    """Two-hand joints on the common timeline and where they came from.
-
-    Attributes
-    ----------
-    joints
-        ``(F, 2, 21, 3)`` float32 metres, NaN where missing.
-    pressed
-        ``(F, 88)`` bool: keys the motion presses (the contract's rule).
-    stage
-        The stage whose result this is.
-    """
-
-    joints: NDArray[np.float32]
-    pressed: NDArray[np.bool_]
-    stage: str
-
-
 class SessionData(QObject):
     """Lazily loaded data of one document.
 
@@ -69,13 +57,21 @@ class SessionData(QObject):
         The best motion changed (a stage finished).
     statusChanged()
         A stage's status (missing, stale, fresh) may have changed.
+    loadedChanged(bool loaded)
+        A background read of the session's files started (``False``) or its arrays arrived.
     warning(str line)
+
+    Reading: :meth:`start_loading` reads the detections and results in the loader process
+    (:mod:`app.session_loader`) and the views get them on arrival (the signals above); until
+    then the properties answer ``None``. Without a background read (as in the tests, or after
+    an offset edit) a property reads what it needs when first asked.
     """
 
     detectionsChanged = Signal()
     triangulationChanged = Signal(object)
     motionChanged = Signal()
     statusChanged = Signal()
+    loadedChanged = Signal(bool)
     warning = Signal(str)
 
     def __init__(self, document: SessionDocument, parent: QObject | None = None) -> None:
@@ -89,8 +85,110 @@ class SessionData(QObject):
         self.triangulation_edited = False
         self._motion: Motion | None = None
         self._motion_loaded = False
+        self._fingering = None  # (midi offset, (NoteFingering, statistics)) from the loader
+        self._loading: ProcessJob | None = None
+        self._overrides_edited_while_loading = False
+        self._announcing = False
         document.offsetsChanged.connect(self._offsets_changed)
         document.overridesChanged.connect(self._overrides_changed)
+
+    # ------------------------------------------------------------------------------------------
+    # Detections
+
+    # ------------------------------------------------------------------------------------------
+    # Reading in the background
+
+    @property
+    def loaded(self) -> bool:
+        """Whether no background read is under way (its arrays read and shown)."""
+        return self._loading is None and not self._announcing
+
+    def start_loading(self, *, keypoints: bool = True) -> None:
+        """Read the detections (unless not ``keypoints``) and every result in the loader
+        process; they replace what is held when they arrive."""
+        self.stop_loading()
+        self._overrides_edited_while_loading = False
+        job = ProcessJob(
+            "Loading",
+            load_arrays,
+            (self.document.snapshot(), keypoints),
+            parent=self,
+            worker=loader_worker,
+        )
+        job.succeeded.connect(lambda arrays, job=job: self._arrived(job, arrays))
+        job.failed.connect(lambda line, job=job: self._load_failed(job, line))
+        self._loading = job
+        job.start()
+        self.loadedChanged.emit(False)
+
+    def stop_loading(self) -> None:
+        """Cancel the background read; what it sends back is thrown away (its files too)."""
+        job, self._loading = self._loading, None
+        if job is not None:
+            job.cancel()
+            job.ended.connect(job.deleteLater)
+
+    def wait_loaded(self, timeout_s: float = 60.0) -> bool:
+        """Block until the background read ends (for closing and for tests)."""
+        if self._loading is not None:
+            self._loading.wait(timeout_s)
+        return self.loaded
+
+    def _arrived(self, job: ProcessJob, arrays: SessionArrays) -> None:
+        if job is not self._loading:
+            discard_arrays(arrays)
+            return
+        self._loading = None
+        arrays = adopt_arrays(arrays)
+        for line in arrays.warnings:
+            self.warning.emit(line)
+        if arrays.keypoints is not None or arrays.keypoints_error is not None:
+            self._keypoints, self._keypoints_error = arrays.keypoints, arrays.keypoints_error
+            same = arrays.offsets == self.document.offsets.camera_offsets
+            self._detections = arrays.detections if same else None
+        self._triangulation, self._triangulation_loaded = arrays.triangulation, True
+        self.triangulation_edited = False
+        self._motion, self._motion_loaded = arrays.motion, True
+        self._fingering = (arrays.midi_offset_s, arrays.fingering) if arrays.fingering else None
+        # One view's update per turn of the event loop, so that the window answers in between.
+        steps = [
+            self.detectionsChanged.emit,
+            self._reapply_overrides,
+            lambda: self.triangulationChanged.emit(None),
+            self.motionChanged.emit,
+            self.statusChanged.emit,
+        ]
+        self._announcing = True
+        self._announce(steps)
+
+    def _announce(self, steps: list) -> None:
+        if self._loading is not None or self.document is None:
+            self._announcing = False  # a newer read started: it announces its own
+            return
+        if not steps:
+            self._announcing = False
+            self.loadedChanged.emit(True)
+            return
+        steps[0]()
+        QTimer.singleShot(0, self, lambda: self._announce(steps[1:]))
+
+    def _reapply_overrides(self) -> None:
+        if self._overrides_edited_while_loading:
+            self._overrides_edited_while_loading = False
+            self._overrides_changed(None)
+
+    def _load_failed(self, job: ProcessJob, line: str) -> None:
+        if job is self._loading:
+            self._loading = None
+            self.warning.emit(f"Loading the session's arrays failed: {line}")
+            self.loadedChanged.emit(True)
+
+    def fingering_at(self, midi_offset_s: float):
+        """``(NoteFingering, FingeringStatistics)`` the loader read for the motion at this MIDI
+        offset, or ``None`` (then the caller computes it)."""
+        if self._fingering is not None and self._fingering[0] == midi_offset_s:
+            return self._fingering[1]
+        return None
 
     # ------------------------------------------------------------------------------------------
     # Detections
@@ -98,6 +196,8 @@ class SessionData(QObject):
     @property
     def keypoints(self) -> Keypoints2D | None:
         """The session's 2D detections, or ``None`` (no file, or unreadable: see warnings)."""
+        if self._loading is not None:
+            return self._keypoints
         if self._keypoints is None and self._keypoints_error is None:
             path = self.document.session.keypoints2d_path
             if path is None:
@@ -117,13 +217,18 @@ class SessionData(QObject):
     @property
     def detections(self) -> TimelineDetections | None:
         """The detections on the common timeline for the current offsets."""
+        if self._loading is not None:
+            return self._detections
         if self._detections is None and self.keypoints is not None:
             self._detections = common_timeline_detections(self.document.capture, self.keypoints)
         return self._detections
 
     @property
     def frame_count(self) -> int:
-        """Frames of the common timeline (0 when nothing tells)."""
+        """Frames of the common timeline (0 when nothing tells); while loading, from the
+        reference camera's video or keypoints without reading them."""
+        if self._loading is not None and self._detections is None:
+            return self._quick_frame_count()
         if self.detections is not None:
             return self.detections.frame_count
         motion = self.motion
@@ -140,6 +245,8 @@ class SessionData(QObject):
     @property
     def triangulation(self) -> TriangulationResult | None:
         """``results/keypoints3d.npz`` with the frames re-triangulated since, or ``None``."""
+        if self._loading is not None:
+            return self._triangulation
         if not self._triangulation_loaded:
             self._triangulation_loaded = True
             path = STAGES["triangulate"].result_path(self.document.root)
@@ -152,8 +259,13 @@ class SessionData(QObject):
                     self.warning.emit(str(error))
         return self._triangulation
 
-    def reload_results(self) -> None:
-        """Read every stage's result again (after a stage ran)."""
+    def reload_results(self, *, background: bool = False) -> None:
+        """Read every stage's result again (after a stage ran); with ``background``, in the
+        loader process (the views keep what they show until the new results arrive)."""
+        if background:
+            self.start_loading(keypoints=False)
+            return
+        self._fingering = None
         self._triangulation, self._triangulation_loaded = None, False
         self.triangulation_edited = False
         self._motion, self._motion_loaded = None, False
@@ -167,6 +279,10 @@ class SessionData(QObject):
         self.statusChanged.emit()
 
     def _overrides_changed(self, frames: list[int] | None) -> None:
+        if self._loading is not None:
+            self._overrides_edited_while_loading = True  # applied again on arrival
+            self.statusChanged.emit()
+            return
         result, detections = self.triangulation, self.detections
         if (
             result is not None
@@ -194,27 +310,28 @@ class SessionData(QObject):
     @property
     def motion(self) -> Motion | None:
         """The most refined motion there is (IK, then fit, filter, triangulation)."""
+        if self._loading is not None:
+            return self._motion
         if not self._motion_loaded:
             self._motion_loaded = True
             self._motion = self._load_motion()
         return self._motion
 
     def _load_motion(self) -> Motion | None:
-        # The motion shown in 3D and used for fingering: the most refined result there is.
-        for stage in STAGES.motion_stages():
-            path = stage.result_path(self.document.root)
-            if not path.is_file():
-                continue
-            try:
-                with np.load(path, allow_pickle=False) as data:
-                    joints = np.asarray(data[stage.motion_key], dtype=np.float32)
-            except (OSError, ValueError, KeyError, EOFError) as error:
-                self.warning.emit(f"{path}: cannot be read ({error})")
-                continue
-            if joints.ndim == 4 and joints.shape[1:] == (2, 21, 3):
-                return Motion(joints, motion_pressed_keys(joints), stage.name)
-            self.warning.emit(f"{path}: joints of shape {joints.shape}, expected (F, 2, 21, 3)")
-        return None
+        warnings: list[str] = []
+        motion = load_motion(self.document.capture, warnings)
+        for line in warnings:
+            self.warning.emit(line)
+        return motion
+
+    def _quick_frame_count(self) -> int:
+        """The reference camera's frames, from its video or its keypoints' array header."""
+        from pipeline.data.keypoints2d import common_frame_count_quick
+
+        try:
+            return common_frame_count_quick(self.document.session)
+        except InputError:
+            return 0
 
     def hand_meshes(self) -> FittedHandMeshes | None:
         """The skinned meshes of the motion, when it is a fit (IK or Fit Hands), else ``None``."""

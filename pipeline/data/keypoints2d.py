@@ -200,6 +200,38 @@ def _present(xy: np.ndarray, score: np.ndarray) -> NDArray[np.bool_]:
     return np.isfinite(xy).all(axis=-1) & (score > 0)
 
 
+def common_frame_count_quick(session: Session) -> int:
+    """:func:`common_frame_count` without reading the keypoints: the reference camera's video
+    frames, or the length its keypoints' array header gives (0 without either).
+
+    Raises
+    ------
+    InputError
+        The reference video or the keypoints file cannot be read.
+    """
+    import zipfile
+
+    reference = session.cameras[0]
+    video = session.video_path(reference)
+    if video is not None:
+        return probe_video(video).frame_count
+    path = session.keypoints2d_path
+    if path is None or not path.is_file():
+        return 0
+    try:
+        with zipfile.ZipFile(path) as archive, archive.open(f"{reference}/score.npy") as member:
+            major, _ = np.lib.format.read_magic(member)
+            header = (
+                np.lib.format.read_array_header_1_0
+                if major == 1
+                else np.lib.format.read_array_header_2_0
+            )
+            shape = header(member)[0]
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
+        raise InputError(path, f"cannot be read ({error})") from None
+    return int(shape[0]) if shape else 0
+
+
 def common_frame_count(session: Session, keypoints: Mapping[str, CameraKeypoints]) -> int:
     """Frames of the common timeline: the reference camera's video frames, as the contract says.
 

@@ -45,6 +45,7 @@ def window_on(qtbot, settings, no_dialogs):
         qtbot.addWidget(window)
         window.show()
         qtbot.waitExposed(window)
+        wait_loaded(qtbot, window)
         windows.append(window)
         return window
 
@@ -60,3 +61,8 @@ def processed_copy(processed_synthetic_session, tmp_path):
     folder = tmp_path / "session"
     shutil.copytree(processed_synthetic_session, folder)
     return folder
+
+
+def wait_loaded(qtbot, window, timeout_ms: int = 60_000) -> None:
+    """Until the session's arrays have arrived from the loader process (and been shown)."""
+    qtbot.waitUntil(lambda: window.data is None or window.data.loaded, timeout=timeout_ms)

@@ -18,6 +18,7 @@ from app.main_window import MainWindow
 from pipeline.core.errors import InputError
 from pipeline.data.capture import load_capture
 from pipeline.stages import STAGES
+from tests.app.conftest import wait_loaded
 from tests.sessions import write_minimal_session
 from tests.test_cli import run_main
 from widgets.session_summary import SessionSummary
@@ -26,8 +27,10 @@ JOB_TIMEOUT_MS = 120_000
 
 
 def run_action(qtbot, window, action) -> list:
+    """Trigger a job's action; wait for the job and for the results it wrote to arrive."""
     with qtbot.waitSignal(window.jobs.finished, timeout=JOB_TIMEOUT_MS) as blocker:
         action.trigger()
+    wait_loaded(qtbot, window)
     return blocker.args
 
 
