@@ -8,6 +8,7 @@ it at once (one batched pass costs about what two single frames do), the last ch
 
 from __future__ import annotations
 
+import functools
 import os
 from collections import OrderedDict
 
@@ -39,7 +40,7 @@ class FittedHandMeshes:
     """
 
     def __init__(self, global_orient, pose, transl, betas, fitted) -> None:
-        self._models = tuple(HandModel(side) for side in SIDES)
+        self._models = _built_in_models()
         self._orient = np.asarray(global_orient, dtype=np.float32)
         self._pose = np.asarray(pose, dtype=np.float32)
         self._transl = np.asarray(transl, dtype=np.float32)
@@ -125,6 +126,13 @@ class FittedHandMeshes:
                 )
                 verts[fitted, hand] = out.verts.numpy()
         return verts
+
+
+@functools.cache
+def _built_in_models() -> tuple[HandModel, HandModel]:
+    """The built-in hand model of each side, made once (about 50 ms each): posing only reads
+    them."""
+    return tuple(HandModel(side) for side in SIDES)
 
 
 def _finite(*arrays: NDArray) -> NDArray[np.bool_]:

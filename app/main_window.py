@@ -720,6 +720,14 @@ class MainWindow(QMainWindow):
             self.scene3d.set_motion(None)
         else:
             self.scene3d.set_motion(motion.joints, motion.pressed, self.document.session.fps)
+        # The meshes and the fingering in a later turn: the window answers in between.
+        QTimer.singleShot(0, self, self._motion_details)
+
+    def _motion_details(self) -> None:
+        if self.document is None or self.data is None:
+            return
+        motion = self.data.motion
+        if motion is not None:
             self._show_hand_meshes()
         self._update_fingering()
         if motion is not None and motion.stage == "ik":
@@ -744,7 +752,7 @@ class MainWindow(QMainWindow):
         from pipeline.reconstruction.fingering import fingering_from_motion, fingering_statistics
 
         self._fingering_timer.stop()
-        if self.data is None:
+        if self.data is None or self.document is None:
             return
         motion, document = self.data.motion, self.document
         notes = document.capture.performance.notes

@@ -656,6 +656,7 @@ class Histogram(_PlotWidget):
         *,
         bins: int | ArrayLike | None = None,
         value_range: tuple[float, float] | None = None,
+        weight: int = 1,
     ) -> None:
         """Count the finite ``values`` (any shape; NaN and infinities are left out).
 
@@ -669,6 +670,8 @@ class Histogram(_PlotWidget):
         value_range
             ``(low, high)`` covered by the bins; values outside are counted apart and shown as a
             note. ``None`` covers the data (from 0 for non-negative data) and the markers.
+        weight
+            How many values each one stands for (``values`` a regular sample of a larger set).
         """
         finite = np.asarray(values, dtype=np.float64).ravel()
         finite = finite[np.isfinite(finite)]
@@ -680,9 +683,10 @@ class Histogram(_PlotWidget):
             return
         edges = self._bin_edges(finite, bins, value_range)
         self._edges = edges
-        self._counts = np.histogram(finite, bins=edges)[0].astype(np.int64)
-        self._below = int(np.count_nonzero(finite < edges[0]))
-        self._above = int(np.count_nonzero(finite > edges[-1]))
+        self._counts = np.histogram(finite, bins=edges)[0].astype(np.int64) * int(weight)
+        self._below = int(np.count_nonzero(finite < edges[0])) * int(weight)
+        self._above = int(np.count_nonzero(finite > edges[-1])) * int(weight)
+        self._total *= int(weight)
         self.update()
 
     def _bin_edges(self, finite, bins, value_range) -> NDArray[np.float64]:

@@ -45,6 +45,8 @@ MPJPE_STAGES: dict[str, str] = {
     "ik": "after IK",
 }
 _KEY_PRESS = ("precision", "recall", "f1")
+#: Reprojection errors counted at most (a regular sample of more, each standing for several).
+HISTOGRAM_SAMPLE = 500_000
 _NA = "n/a"
 
 
@@ -255,8 +257,11 @@ class QualityPanel(QWidget):
         threshold_px
             The RANSAC inlier threshold, drawn as a marker; ``None`` for none.
         """
-        errors = np.asarray(errors, dtype=np.float64).ravel()
-        finite = errors[np.isfinite(errors)]
+        errors = np.asarray(errors).ravel()
+        # A long session holds millions: a regular sample of them draws the same histogram.
+        stride = max(1, errors.size // HISTOGRAM_SAMPLE)
+        finite = errors[::stride].astype(np.float64)
+        finite = finite[np.isfinite(finite)]
         threshold = None if threshold_px is None else float(threshold_px)
         markers = [] if threshold is None or not math.isfinite(threshold) else [threshold]
         self.reprojection_histogram.set_markers([(t, f"threshold {t:.3g} px") for t in markers])
@@ -269,7 +274,7 @@ class QualityPanel(QWidget):
         high = max(1.5 * bulk, *(4.0 * t for t in markers))
         low = min(0.0, float(finite.min()))
         high = float(nice_ticks(low, max(high, low + 1.0), 6)[-1])
-        self.reprojection_histogram.set_data(finite, value_range=(low, high))
+        self.reprojection_histogram.set_data(finite, value_range=(low, high), weight=stride)
 
     def set_rejection_rates(self, rates: Mapping[str, float | None]) -> None:
         """Show camera name -> share of its detections rejected (``None``/NaN: "n/a")."""

@@ -231,3 +231,23 @@ def test_heat_map_refuses_bad_shapes_and_colour_maps():
     with pytest.raises(ValueError, match="unknown colour map"):
         widget.set_colormap("rainbow")
     widget.deleteLater()
+
+
+def test_a_weighted_sample_counts_for_the_whole(qtbot):
+    histogram = Histogram()
+    qtbot.addWidget(histogram)
+    histogram.set_data([0.5, 1.5, 1.5, 9.0], bins=[0.0, 1.0, 2.0], weight=3)
+    assert histogram.counts.tolist() == [3, 6]
+    assert histogram.outside == (0, 3)
+    assert histogram._caption() == "n = 12"
+
+
+def test_the_reprojection_histogram_of_millions_counts_them_all(qtbot):
+    from widgets.quality_panel import HISTOGRAM_SAMPLE, QualityPanel
+
+    panel = QualityPanel()
+    qtbot.addWidget(panel)
+    errors = np.tile(np.array([0.5, 1.5, 2.5, 3.5]), HISTOGRAM_SAMPLE)  # 4 x the sample
+    panel.set_reprojection_errors(errors, 4.0)
+    histogram = panel.reprojection_histogram
+    assert histogram.counts.sum() + sum(histogram.outside) == errors.size
