@@ -25,6 +25,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
+from enum import StrEnum
 from typing import Any
 
 from PySide6.QtCore import QObject, QTimer, Signal
@@ -33,6 +34,23 @@ from pipeline.core.errors import InputError
 from pipeline.core.progress import Cancelled, Progress
 
 Work = Callable[[Progress], Any]
+
+
+class JobStatus(StrEnum):
+    """How a job ended (:attr:`JobRunner.finished`'s ``status``)."""
+
+    DONE = "done"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+class _Report(StrEnum):
+    """What a job's thread or the worker process reports of a task."""
+
+    PROGRESS = "progress"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
 
 
 class Job(QObject):
@@ -94,19 +112,19 @@ class Job(QObject):
         try:
             result = self._work(self._progress)
         except Cancelled:
-            outcome = ("cancelled", None)
+            outcome = (_Report.CANCELLED, None)
         except InputError as error:
-            outcome = ("failed", str(error))
+            outcome = (_Report.FAILED, str(error))
         except Exception as error:  # a bug: say so in one line, keep the details on stderr
             traceback.print_exc()
-            outcome = ("failed", f"{self.name} failed: {type(error).__name__}: {error}")
+            outcome = (_Report.FAILED, f"{self.name} failed: {type(error).__name__}: {error}")
         else:
-            outcome = ("succeeded", result)
+            outcome = (_Report.SUCCEEDED, result)
         self.seconds = time.perf_counter() - start
         kind, value = outcome
-        if kind == "cancelled":
+        if kind == _Report.CANCELLED:
             self.cancelled.emit()
-        elif kind == "failed":
+        elif kind == _Report.FAILED:
             self.failed.emit(value)
         else:
             self.succeeded.emit(value)
@@ -133,7 +151,7 @@ class _ChildProgress(Progress):
         if now - self._last >= 0.05 or fraction >= 1.0:
             self._last = now
             fraction = min(max(float(fraction), 0.0), 1.0)
-            self._events.put((self._task, "progress", (fraction, message)))
+            self._events.put((self._task, _Report.PROGRESS, (fraction, message)))
 
     @property
     def cancelled(self) -> bool:
@@ -157,14 +175,14 @@ def _serve(tasks, events, cancel) -> None:
         try:
             result = function(*args, progress)
         except Cancelled:
-            events.put((task, "cancelled", None))
+            events.put((task, _Report.CANCELLED, None))
         except InputError as error:
-            events.put((task, "failed", str(error)))
+            events.put((task, _Report.FAILED, str(error)))
         except Exception as error:
             traceback.print_exc()
-            events.put((task, "failed", f"{type(error).__name__}: {error}"))
+            events.put((task, _Report.FAILED, f"{type(error).__name__}: {error}"))
         else:
-            events.put((task, "succeeded", result))
+            events.put((task, _Report.SUCCEEDED, result))
 
 
 class WorkerProcess:
@@ -294,13 +312,15 @@ class ProcessJob(QObject):
             except queue.Empty:
                 if not worker.alive:
                     code = worker.process.exitcode
-                    self._end("failed", f"{self.name}: the worker process ended (exit code {code})")
+                    self._end(
+                        _Report.FAILED, f"{self.name}: the worker process ended (exit code {code})"
+                    )
                 return
             if task == self._task:
                 self._handle(kind, value)
 
     def _handle(self, kind: str, value: Any) -> None:
-        if kind == "progress":
+        if kind == _Report.PROGRESS:
             self.progressed.emit(*value)
         else:
             self._end(kind, value)
@@ -309,9 +329,9 @@ class ProcessJob(QObject):
         self._done = True
         self._timer.stop()
         self.seconds = time.perf_counter() - self._start
-        if kind == "succeeded":
+        if kind == _Report.SUCCEEDED:
             self.succeeded.emit(value)
-        elif kind == "cancelled":
+        elif kind == _Report.CANCELLED:
             self.cancelled.emit()
         else:
             self.failed.emit(value)
@@ -326,7 +346,7 @@ class JobRunner(QObject):
     started(str name)
     progressed(str name, float fraction, str message)
     finished(str name, str status, str message)
-        ``status`` is ``"done"``, ``"failed"`` or ``"cancelled"``; ``message`` a line for the user.
+        ``status`` a :class:`JobStatus`; ``message`` a line for the user.
     """
 
     started = Signal(str)
@@ -410,18 +430,18 @@ class JobRunner(QObject):
         try:
             message = on_success(result) if on_success is not None else None
         except InputError as error:
-            self._end("failed", str(error))
+            self._end(JobStatus.FAILED, str(error))
             return
-        self._end("done", message or f"{job.name} done in {job.seconds:.1f} s")
+        self._end(JobStatus.DONE, message or f"{job.name} done in {job.seconds:.1f} s")
 
     def _job_failed(self, line: str) -> None:
-        self._end("failed", line)
+        self._end(JobStatus.FAILED, line)
 
     def _job_cancelled(self) -> None:
         if self.current is not None:
-            self._end("cancelled", f"{self.current.name} cancelled: nothing was written")
+            self._end(JobStatus.CANCELLED, f"{self.current.name} cancelled: nothing was written")
 
-    def _end(self, status: str, message: str) -> None:
+    def _end(self, status: JobStatus, message: str) -> None:
         job, self.current, self._on_success = self.current, None, None
         if job is None:
             return

@@ -36,7 +36,7 @@ from PySide6.QtWidgets import (
 
 from app import dialogs, pipeline_actions
 from app.document import SessionDocument, recovery_available
-from app.jobs import JobRunner
+from app.jobs import JobRunner, JobStatus
 from app.overlays import overlay_for, video_frame_of
 from app.pipeline_actions import ActionResult, stage_actions
 from app.session_data import SessionData
@@ -690,27 +690,17 @@ class MainWindow(QMainWindow):
                 force_out=force_out,
                 fps=self.document.session.fps,
             )
-            self._show_rejection_figures(result, detections)
-            rejected = (detections.score > 0) & ~result.inliers
-            per_frame = rejected.sum(axis=(0, 2, 3))
-            frames_with = np.flatnonzero(per_frame)
-            self.timeline.set_markers("rejections", frames_with, per_frame[frames_with])
+            figures = data.rejection_figures()
+            self.quality_panel.set_reprojection_errors(
+                figures.inlier_errors_px, figures.threshold_px
+            )
+            self.quality_panel.set_rejection_rates(figures.rates)
+            frames_with = np.flatnonzero(figures.per_frame)
+            self.timeline.set_markers("rejections", frames_with, figures.per_frame[frames_with])
         else:
             self.ransac_inspector.clear()
         if frames is not None or result is not None:
             self.show_frame(self.playback.frame)
-
-    def _show_rejection_figures(self, result, detections) -> None:
-        detected = detections.score > 0
-        used = np.asarray(result.reproj_error)[np.asarray(result.inliers) & detected]
-        threshold = float(np.median(result.threshold_px)) if len(result.threshold_px) else None
-        self.quality_panel.set_reprojection_errors(used[np.isfinite(used)], threshold)
-        rates = {}
-        for c, camera in enumerate(self.document.cameras):
-            count = int(detected[c].sum())
-            rejected = int((detected[c] & ~result.inliers[c]).sum())
-            rates[camera] = rejected / count if count else None
-        self.quality_panel.set_rejection_rates(rates)
 
     def _motion_changed(self) -> None:
         if self.document is None or self.data is None:
@@ -1003,9 +993,9 @@ class MainWindow(QMainWindow):
         self.cancel_button.hide()
         self.cancel_action.setEnabled(False)
         self.statusBar().showMessage(message, 15000)
-        if status != "done":  # a finished job's lines were logged as its result was applied
+        if status != JobStatus.DONE:  # a finished job's lines were logged as its result was applied
             self.log(message)
-        if status == "failed":
+        if status == JobStatus.FAILED:
             QMessageBox.warning(self, f"{name} failed", message)
 
     # ------------------------------------------------------------------------------------------

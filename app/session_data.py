@@ -32,10 +32,12 @@ from pipeline.data.keypoints2d import Keypoints2D, load_keypoints2d
 from pipeline.data.layout import EVALUATION_FILE, TRUE_JOINTS_FILE, ground_truth_file, results_file
 from pipeline.reconstruction.triangulation import (
     DetectionOverrides,
+    RejectionFigures,
     TimelineDetections,
     TriangulationResult,
     common_timeline_detections,
     read_keypoints3d,
+    rejection_figures,
     retriangulate_frames,
 )
 from pipeline.stages import STAGES, Freshness
@@ -89,6 +91,7 @@ class SessionData(QObject):
         self._loading: ProcessJob | None = None
         self._overrides_edited_while_loading = False
         self._announcing = False
+        self._rejections = None  # (the triangulation they are of, RejectionFigures)
         document.offsetsChanged.connect(self._offsets_changed)
         document.overridesChanged.connect(self._overrides_changed)
 
@@ -147,6 +150,8 @@ class SessionData(QObject):
             same = arrays.offsets == self.document.offsets.camera_offsets
             self._detections = arrays.detections if same else None
         self._triangulation, self._triangulation_loaded = arrays.triangulation, True
+        same = self._detections is arrays.detections and arrays.rejections is not None
+        self._rejections = (arrays.triangulation, arrays.rejections) if same else None
         self.triangulation_edited = False
         self._motion, self._motion_loaded = arrays.motion, True
         self._fingering = (arrays.midi_offset_s, arrays.fingering) if arrays.fingering else None
@@ -258,6 +263,16 @@ class SessionData(QObject):
                 except InputError as error:
                     self.warning.emit(str(error))
         return self._triangulation
+
+    def rejection_figures(self) -> RejectionFigures | None:
+        """What RANSAC made of the detections (the loader's, or computed for edits since)."""
+        result, detections = self.triangulation, self.detections
+        if result is None or detections is None:
+            return None
+        if self._rejections is None or self._rejections[0] is not result:
+            figures = rejection_figures(result, detections, self.document.cameras)
+            self._rejections = (result, figures)
+        return self._rejections[1]
 
     def reload_results(self, *, background: bool = False) -> None:
         """Read every stage's result again (after a stage ran); with ``background``, in the

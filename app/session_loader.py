@@ -68,6 +68,8 @@ class SessionArrays:
         without keypoints; ``keypoints_error`` says why).
     triangulation
         ``results/keypoints3d.npz`` (``None`` when missing or unreadable).
+    rejections
+        Its :class:`~pipeline.reconstruction.triangulation.RejectionFigures` over the detections.
     motion
         The most refined motion there is.
     fingering
@@ -82,6 +84,7 @@ class SessionArrays:
     keypoints_error: str | None = None
     detections: Any = None
     triangulation: Any = None
+    rejections: Any = None
     motion: Motion | None = None
     fingering: tuple[Any, Any] | None = None
     warnings: list[str] = field(default_factory=list)
@@ -97,6 +100,7 @@ def load_arrays(capture: Capture, keypoints: bool, progress: Progress) -> Sessio
         _load_detections(capture, arrays)
     progress(0.5, "reading the triangulation")
     arrays.triangulation = _triangulation(capture, arrays.warnings)
+    arrays.rejections = _rejections(capture, arrays)
     progress(0.7, "reading the motion")
     arrays.motion = load_motion(capture, arrays.warnings)
     if arrays.motion is not None:
@@ -133,6 +137,15 @@ def _triangulation(capture: Capture, warnings: list[str]):
     except InputError as error:
         warnings.append(str(error))
         return None
+
+
+def _rejections(capture: Capture, arrays: SessionArrays):
+    from pipeline.reconstruction.triangulation import rejection_figures
+
+    result, detections = arrays.triangulation, arrays.detections
+    if result is None or detections is None or result.inliers.shape[1] != detections.frame_count:
+        return None
+    return rejection_figures(result, detections, capture.session.cameras)
 
 
 def load_motion(capture: Capture, warnings: list[str]) -> Motion | None:

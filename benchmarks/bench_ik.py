@@ -30,9 +30,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys, mpjpe_mm
 from pipeline.core.midi import piano_roll, read_midi
+from pipeline.data.fit_results import read_fit
 from pipeline.data.layout import FIT_FILE, results_file
 from pipeline.data.session import load_session
-from pipeline.reconstruction.midi_ik import fit_from_dofs, read_fit, run_ik
+from pipeline.reconstruction.midi_ik import fit_from_dofs, run_ik
 
 
 def perturbed_fit(session_root: Path, noise: float, seed: int, device: str) -> dict:

@@ -442,7 +442,8 @@ def ik_inputs(capture: Capture) -> dict[str, str]:
 
 
 def _run_ik(context: StageContext, progress: Progress) -> StageReport:
-    from pipeline.reconstruction.midi_ik import read_fit, run_ik, write_ik
+    from pipeline.data.fit_results import read_fit
+    from pipeline.reconstruction.midi_ik import run_ik, write_ik
 
     session = context.capture.session
     notes = context.capture.performance.notes

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline.core.atomic import atomic_path, atomic_write_text
+from pipeline.core.atomic import atomic_path, atomic_write_text, replace_folder
 from pipeline.core.errors import InputError
 from pipeline.core.hand_model import HandModel
 from pipeline.core.midi import Notes, Pedal, read_midi, write_midi
@@ -644,7 +644,7 @@ def write_piece(
         with atomic_path(temporary / MOTION_FILE) as tmp:
             tmp.write_bytes(payload)
         write_midi(temporary / MIDI_FILE, notes, sustain=list(sustain))
-        _move_into_place(temporary, target)
+        replace_folder(temporary, target)
     except BaseException:
         shutil.rmtree(temporary, ignore_errors=True)
         raise
@@ -683,17 +683,6 @@ def _check_replaceable(target: Path) -> None:
     others = [p.name for p in target.iterdir() if p.name not in (MOTION_FILE, MIDI_FILE)]
     if others:
         raise InputError(target, f"exists and holds other files ({', '.join(sorted(others))})")
-
-
-def _move_into_place(temporary: Path, target: Path) -> None:
-    """Swap the finished folder in; the folder it replaces is removed after."""
-    old = None
-    if target.exists():
-        old = target.with_name(f".{target.name}.old-{os.getpid()}")
-        os.replace(target, old)
-    os.replace(temporary, target)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def write_metadata(root: str | os.PathLike[str], entries: Iterable[PieceInfo]) -> Path:

@@ -281,7 +281,7 @@ def trim_to_videos(
                 f"{expected[0]}x{expected[1]}: the calibration does not belong to this video",
             )
         if count is not None and count != own.frame_count:
-            name = Path(keypoints.path or "keypoints2d.npz").name
+            name = Path(keypoints.path or KEYPOINTS2D_FILE).name
             longer = own.frame_count > count
             fate = "after that are not used" if longer else "stop before its end"
             warnings.append(

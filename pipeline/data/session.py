@@ -24,10 +24,11 @@ from pipeline.core import json_limits
 from pipeline.core.atomic import atomic_write_text
 from pipeline.core.errors import InputError
 from pipeline.data.calibration import MAX_CAMERAS
+from pipeline.data.layout import GROUND_TRUTH_DIR, RESULTS_DIR, SESSION_FILE
 
 FORMAT = "furelise-session"
 VERSION = 1
-FILENAME = "session.json"
+FILENAME = SESSION_FILE
 
 # What a session may hold (docs/reliability.md): values outside are refused when it is read.
 #: Frames per second (inclusive): a film's 1 fps up to a high-speed camera's.
@@ -133,11 +134,11 @@ class Session:
 
     @property
     def results_dir(self) -> Path:
-        return self.root / "results"
+        return self.root / RESULTS_DIR
 
     @property
     def ground_truth_dir(self) -> Path:
-        return self.root / "ground_truth"
+        return self.root / GROUND_TRUTH_DIR
 
     def missing_files(self) -> list[str]:
         """One line per file the session names that does not exist (empty when all are there)."""

@@ -23,7 +23,8 @@ targets for what is still wrong and aims a tip that eq. 2 held short of its targ
 frame that ends with more key errors than it began with, or with a fingertip moved more than the
 limit, is put back as it was.
 
-Fit arrays (``results/fit.npz``, :func:`read_fit`; F frames, hands 0 = left, 1 = right):
+Fit arrays (``results/fit.npz``, :func:`pipeline.data.fit_results.read_fit`; F frames, hands
+0 = left, 1 = right):
 ``joints`` (F, 2, 21, 3) m, ``global_orient`` (F, 2, 3) axis-angle, ``pose`` (F, 2, 45) MANO
 axis-angle, ``transl`` (F, 2, 3) m, ``betas`` (2, 10), optionally ``dofs`` (F, 2, 27) (then IK
 works on the 27-DoF hand's rotation DoFs, :mod:`pipeline.core.hand_dofs`). ``results/ik.npz``
@@ -44,11 +45,9 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from pipeline.core.atomic import atomic_path
-from pipeline.core.errors import InputError
 from pipeline.core.hand_dofs import dofs_to_pose
 from pipeline.core.hand_model import HandModel
 from pipeline.core.midi import Notes, piano_roll
-from pipeline.core.npz_io import read_npz
 from pipeline.core.piano import (
     GRAND,
     KEY_COUNT,
@@ -60,133 +59,30 @@ from pipeline.core.piano import (
 )
 from pipeline.core.progress import Progress, no_progress
 from pipeline.core.skeleton import FINGERTIPS, SIDES
+from pipeline.data.fit_results import TIPS_PER_HAND, check_fit_arrays
 from pipeline.data.layout import IK_FILE, results_file
 
 __all__ = [
-    "FIT_KEYS",
     "IKResult",
     "KeyErrors",
     "TargetSet",
-    "check_fit_arrays",
     "fit_from_dofs",
     "ik_targets",
     "key_errors",
     "omitted_key_targets",
     "project_inside_key",
-    "read_fit",
-    "read_ik",
     "run_ik",
     "write_ik",
     "wrong_press_exits",
     "wrong_press_targets",
 ]
 
-FIT_KEYS = ("joints", "global_orient", "pose", "transl", "betas")
-"""The arrays every fit (and IK) result holds; ``dofs`` may come with them."""
-
-TIPS_PER_HAND = len(FINGERTIPS)
 TIPS = 2 * TIPS_PER_HAND
 _MM2_PER_M2 = 1e6  # the loss is evaluated in mm^2: same minimiser, better conditioned in float32
 
 
 # ---------------------------------------------------------------------------------------------
 # Fit arrays: checking, reading, making
-
-
-def _fit_shapes(frames: int) -> dict[str, tuple[int, ...]]:
-    return {
-        "joints": (frames, 2, 21, 3),
-        "global_orient": (frames, 2, 3),
-        "pose": (frames, 2, 45),
-        "transl": (frames, 2, 3),
-        "betas": (2, 10),
-        "dofs": (frames, 2, 27),
-    }
-
-
-def check_fit_arrays(
-    fit: Mapping[str, ArrayLike], path: str | os.PathLike[str] | None = None
-) -> dict[str, NDArray[np.float32]]:
-    """The fit arrays as float32, their shapes checked.
-
-    Parameters
-    ----------
-    fit
-        ``joints``, ``global_orient``, ``pose``, ``transl``, ``betas`` and optionally ``dofs``
-        (shapes in the module docstring); other keys are ignored.
-    path
-        The file they came from, named in the error.
-
-    Returns
-    -------
-    dict
-        The known arrays, float32 (``dofs`` only when given).
-
-    Raises
-    ------
-    InputError
-        A key is missing or an array has the wrong shape.
-    """
-    missing = [key for key in FIT_KEYS if key not in fit]
-    if missing:
-        raise InputError(path, f"fit result lacks {', '.join(missing)}")
-    joints = np.asarray(fit["joints"])
-    if joints.ndim != 4:
-        raise InputError(path, f"'joints' must have shape (F, 2, 21, 3), got {joints.shape}")
-    shapes = _fit_shapes(joints.shape[0])
-    arrays = {}
-    for key, shape in shapes.items():
-        if key not in fit:
-            continue
-        array = np.asarray(fit[key])
-        if array.shape != shape:
-            raise InputError(path, f"{key!r} must have shape {shape}, got {array.shape}")
-        if not np.issubdtype(array.dtype, np.number):
-            raise InputError(path, f"{key!r} is not numeric ({array.dtype})")
-        arrays[key] = array.astype(np.float32)
-    if not np.all(np.isfinite(arrays["betas"])):
-        raise InputError(path, "'betas' contains NaN or infinite values")
-    return arrays
-
-
-def _load_npz(path: str | os.PathLike[str], stage: str) -> dict[str, NDArray]:
-    return read_npz(path, missing_hint=f"run the {stage} stage first")
-
-
-def read_fit(path: str | os.PathLike[str]) -> dict[str, NDArray]:
-    """Read ``results/fit.npz``: the arrays of :func:`check_fit_arrays`, and any others as stored.
-
-    Arrays beyond the known ones (such as the fit stage's own flags) are passed through IK
-    into ``ik.npz`` unchanged.
-
-    Raises
-    ------
-    InputError
-        The file is missing, not an ``.npz`` archive, or its arrays are wrong.
-    """
-    arrays = _load_npz(path, "fit")
-    return {**arrays, **check_fit_arrays(arrays, path)}
-
-
-def read_ik(path: str | os.PathLike[str]) -> dict[str, NDArray]:
-    """Read ``results/ik.npz``: the fit arrays plus ``corrected`` (F,) bool, ``targets``.
-
-    Raises
-    ------
-    InputError
-        As :func:`read_fit`, or ``corrected`` / ``targets`` missing or of the wrong shape.
-    """
-    arrays = _load_npz(path, "ik")
-    result: dict[str, NDArray] = {**arrays, **check_fit_arrays(arrays, path)}
-    frames = result["joints"].shape[0]
-    for key, shape in (("corrected", (frames,)), ("targets", (frames, 2, TIPS_PER_HAND, 3))):
-        if key not in arrays:
-            raise InputError(path, f"IK result lacks {key!r}")
-        if arrays[key].shape != shape:
-            raise InputError(path, f"{key!r} must have shape {shape}, got {arrays[key].shape}")
-    result["corrected"] = arrays["corrected"].astype(bool)
-    result["targets"] = arrays["targets"].astype(np.float32)
-    return result
 
 
 def _models(device: torch.device) -> tuple[HandModel, HandModel]:

@@ -303,6 +303,51 @@ def common_timeline_detections(
     return TimelineDetections(xy, score, uncertainty)
 
 
+@dataclass(frozen=True)
+class RejectionFigures:
+    """What RANSAC made of the detections, for the quality views.
+
+    Attributes
+    ----------
+    inlier_errors_px
+        ``(n,)`` the reprojection errors of the detections it used (finite ones), pixels.
+    threshold_px
+        The median over the cameras of a fully confident detection's threshold (``None``
+        without cameras).
+    rates
+        Camera -> the share of its detections it rejected (``None``: it has none).
+    per_frame
+        ``(F,)`` int: detections rejected in each common frame.
+    """
+
+    inlier_errors_px: NDArray[np.float32]
+    threshold_px: float | None
+    rates: dict[str, float | None]
+    per_frame: NDArray[np.int64]
+
+
+def rejection_figures(
+    result: TriangulationResult, detections: TimelineDetections, cameras: Sequence[str]
+) -> RejectionFigures:
+    """The figures of ``result`` over ``detections`` (the cameras in the arrays' order)."""
+    detected = detections.score > 0
+    used = np.asarray(result.inliers) & detected
+    errors = np.asarray(result.reproj_error)[used]
+    rejected = detected & ~np.asarray(result.inliers)
+    counts, rejected_counts = detected.sum(axis=(1, 2, 3)), rejected.sum(axis=(1, 2, 3))
+    rates = {
+        camera: (float(rejected_counts[c] / counts[c]) if counts[c] else None)
+        for c, camera in enumerate(cameras)
+    }
+    threshold = float(np.median(result.threshold_px)) if len(result.threshold_px) else None
+    return RejectionFigures(
+        errors[np.isfinite(errors)].astype(np.float32),
+        threshold,
+        rates,
+        rejected.sum(axis=(0, 2, 3)).astype(np.int64),
+    )
+
+
 def retriangulate_frames(
     result: TriangulationResult,
     detections: TimelineDetections,

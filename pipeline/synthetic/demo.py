@@ -40,6 +40,18 @@ from pipeline.core.piano import GRAND, KEY_COUNT, key_under_point, press_depth
 from pipeline.core.progress import Progress, no_progress
 from pipeline.core.skeleton import FINGERTIPS, SIDES
 from pipeline.data.calibration import Calibration, Camera, save_calibration
+from pipeline.data.layout import (
+    CALIBRATION_FILE,
+    GROUND_TRUTH_DIR,
+    KEYPOINTS2D_FILE,
+    MIDI_FILE,
+    PLANTED_OUTLIERS_FILE,
+    RESULTS_DIR,
+    SESSION_FILE,
+    TRUE_JOINTS_FILE,
+    TRUE_SYNC_FILE,
+    ground_truth_file,
+)
 from pipeline.data.pieces import load_piece
 from pipeline.data.session import FORMAT, VERSION, SyncOffsets, load_session, save_session
 from pipeline.data.video import VideoWriter
@@ -315,7 +327,7 @@ def _hand_scale(betas: NDArray[np.float64]) -> float:
 def _f1_ground_truth(folder: Path, midi_offset_s: float) -> float | None:
     """The true motion's key-press F1 from the session's files as written: the MIDI and the
     joints in ``ground_truth/``, as ``main.py evaluate`` reads them."""
-    notes = read_midi(folder / "performance.mid").notes
+    notes = read_midi(folder / MIDI_FILE).notes
     with np.load(folder / "ground_truth" / "joints3d.npz") as truth:
         joints = truth["xyz"]
     held = held_keys(notes, midi_offset_s, FPS, len(joints))
@@ -365,11 +377,11 @@ def _write_all(
     frame_counts = {c: frames + math.ceil(offsets[c]) for c in calibration.names}
     with_video = options.video and make_renderer is not None
     (folder / "ground_truth").mkdir()
-    save_calibration(folder / "calibration.toml", calibration)
+    save_calibration(folder / CALIBRATION_FILE, calibration)
     midi_notes = notes.shifted(-midi_offset_s)
     # MIDI time starts at 0 (the recorder's start): presses before it are clipped there.
     midi_sustain = clip_pedals(sustain, midi_offset_s, frames / FPS, shift_s=-midi_offset_s)
-    write_midi(folder / "performance.mid", midi_notes, sustain=midi_sustain, ticks_per_beat=3840)
+    write_midi(folder / MIDI_FILE, midi_notes, sustain=midi_sustain, ticks_per_beat=3840)
     _write_detections(folder, options, joints, calibration, offsets, frame_counts, rng)
     _write_ground_truth(folder, motion, offsets, midi_offset_s)
     progress(0.35, "wrote keypoints and ground truth")
@@ -412,13 +424,13 @@ def _write_detections(
         arrays[f"{camera.name}/xy"] = detections.xy
         arrays[f"{camera.name}/score"] = detections.score
         outliers[camera.name] = detections.outlier
-    _savez(folder / "keypoints2d.npz", arrays)
-    _savez(folder / "ground_truth" / "outliers.npz", outliers)
+    _savez(folder / KEYPOINTS2D_FILE, arrays)
+    _savez(ground_truth_file(folder, PLANTED_OUTLIERS_FILE), outliers)
 
 
 def _write_ground_truth(folder: Path, motion: Performance3D, offsets, midi_offset_s) -> None:
-    truth = folder / "ground_truth"
-    _savez(truth / "joints3d.npz", {"xyz": motion.poses.joints.astype(np.float32)})
+    truth = folder / GROUND_TRUTH_DIR
+    _savez(truth / TRUE_JOINTS_FILE, {"xyz": motion.poses.joints.astype(np.float32)})
     _savez(
         truth / "motion.npz",
         {
@@ -429,7 +441,7 @@ def _write_ground_truth(folder: Path, motion: Performance3D, offsets, midi_offse
         },
     )
     sync = {"camera_offsets": offsets, "midi_offset_s": midi_offset_s}
-    _write_json(truth / "sync.json", sync)
+    _write_json(truth / TRUE_SYNC_FILE, sync)
 
 
 def _write_session_json(folder: Path, cameras, offsets, midi_offset_s, with_video, options):
@@ -440,9 +452,9 @@ def _write_session_json(folder: Path, cameras, offsets, midi_offset_s, with_vide
         "fps": FPS,
         "cameras": list(cameras),
         "videos": {c: f"videos/{c}.mp4" for c in cameras} if with_video else {},
-        "midi": "performance.mid",
-        "calibration": "calibration.toml",
-        "keypoints2d": "keypoints2d.npz",
+        "midi": MIDI_FILE,
+        "calibration": CALIBRATION_FILE,
+        "keypoints2d": KEYPOINTS2D_FILE,
         "sync": {
             "camera_offsets": {c: (offsets[c] if known else 0.0) for c in cameras},
             "midi_offset_s": midi_offset_s if known else 0.0,
@@ -456,7 +468,7 @@ def _write_session_json(folder: Path, cameras, offsets, midi_offset_s, with_vide
             "outlier_rate": options.outlier_rate,
         },
     }
-    _write_json(folder / "session.json", data)
+    _write_json(folder / SESSION_FILE, data)
 
 
 def _notes_text(options: DemoOptions, with_video: bool) -> str:
@@ -585,7 +597,7 @@ def copy_unprocessed(session: str | os.PathLike[str], out: str | os.PathLike[str
     Tours and benchmarks run the whole loop on such a copy, never on the session itself.
     """
     out = Path(out)
-    shutil.copytree(session, out, ignore=shutil.ignore_patterns("results", ".*autosave"))
+    shutil.copytree(session, out, ignore=shutil.ignore_patterns(RESULTS_DIR, ".*autosave"))
     copied = load_session(out)
     if copied.videos:
         copied.sync = SyncOffsets(dict.fromkeys(copied.cameras, 0.0), 0.0)

@@ -21,6 +21,7 @@ from pipeline.core.piano import (
     project_to_key_top,
 )
 from pipeline.core.progress import Cancelled, Progress
+from pipeline.data import fit_results
 from pipeline.data.session import load_session
 from pipeline.reconstruction import midi_ik
 
@@ -327,7 +328,7 @@ def test_write_and_read_ik_round_trip(tmp_path, one_wrong_one_omitted):
     path = midi_ik.write_ik(tmp_path, result)
     assert path == tmp_path / "results" / "ik.npz"
     assert [p.name for p in path.parent.iterdir()] == ["ik.npz"]
-    back = midi_ik.read_ik(path)
+    back = fit_results.read_ik(path)
     assert set(back) == {*fit, "corrected", "targets"}
     for key in ("joints", "pose", "dofs", "targets"):
         np.testing.assert_array_equal(back[key], result.arrays()[key])
@@ -340,15 +341,15 @@ def test_read_fit_names_the_file_and_the_problem(tmp_path, one_wrong_one_omitted
     fit, _ = one_wrong_one_omitted
     missing = tmp_path / "fit.npz"
     with pytest.raises(InputError, match=r"fit\.npz: no such file"):
-        midi_ik.read_fit(missing)
+        fit_results.read_fit(missing)
     np.savez(missing, **{k: v for k, v in fit.items() if k != "pose"})
     with pytest.raises(InputError, match=r"fit\.npz: fit result lacks pose"):
-        midi_ik.read_fit(missing)
+        fit_results.read_fit(missing)
     np.savez(missing, **{**fit, "transl": fit["transl"][:, :1]})
     with pytest.raises(InputError, match=r"'transl' must have shape \(6, 2, 3\)"):
-        midi_ik.read_fit(missing)
+        fit_results.read_fit(missing)
     missing.write_bytes(b"not a zip")
     with pytest.raises(InputError, match=r"is not an \.npz file"):
-        midi_ik.read_fit(missing)
+        fit_results.read_fit(missing)
     np.savez(missing, **fit)
-    assert set(midi_ik.read_fit(missing)) == set(fit)
+    assert set(fit_results.read_fit(missing)) == set(fit)

@@ -10,8 +10,8 @@ from pipeline.core.errors import InputError
 from pipeline.core.rotations import axis_angle_to_matrix
 from pipeline.data.capture import load_capture
 from pipeline.data.dataset import ManoParams, write_piece
+from pipeline.data.fit_results import read_fit
 from pipeline.process import process_session, stage_status
-from pipeline.reconstruction.midi_ik import read_fit
 from pipeline.stages import STAGES
 from pipeline.synthetic.piece_import import session_from_piece
 
