@@ -298,17 +298,22 @@ def clear_of_frames(
     """The changed onsets and offsets moved (by at most ``margin_s``) to lie ``margin_s`` from
     every frame time ``i / fps``: a fingertip crosses the press depth at those times, and a
     crossing within a millisecond of a frame falls on either side of it for a hair of solver
-    error. Times the score gave are left as they are."""
+    error. Times the score gave are left as they are, and an offset is never moved past the
+    score's (a note ended early stays no longer than written: it goes to the margin before the
+    frame instead)."""
     notes = articulation.notes
+    margin = margin_s * fps
 
     def cleared(times, original):
         frames = times * fps
         base = np.floor(frames)
-        margin = margin_s * fps
         moved = (base + np.clip(frames - base, margin, 1.0 - margin)) / fps
         return np.where(times != original, moved, times)
 
     onset = cleared(notes.onset_s, score.onset_s)
-    offset = np.maximum(cleared(notes.offset_s, score.offset_s), onset)
+    offset = cleared(notes.offset_s, score.offset_s)
+    late = offset > np.maximum(score.offset_s, notes.offset_s)
+    before = (np.floor(notes.offset_s * fps) - margin) / fps
+    offset = np.maximum(np.where(late, before, offset), onset)
     performed = Notes._trusted(onset, offset, *notes._arrays()[2:])
     return Articulation(performed, articulation.played, articulation.rolled, articulation.released)

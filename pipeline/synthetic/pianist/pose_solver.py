@@ -72,6 +72,7 @@ class SolverWeights:
     hands_apart_m: float = 0.07
     key_depth: float = 5000.0
     key_depth_margin: float = 0.0005
+    key_depth_reach_mm: float = 1.0
     iterations: int = 300
 
 
@@ -218,7 +219,13 @@ def _key_depth_loss(joints, depth, solver: SolverWeights) -> torch.Tensor | floa
     press_z, sign = depth
     z = joints[:, :, FINGERTIPS, 2]
     wrong = torch.relu(sign * (z - press_z) * 1000.0 + solver.key_depth_margin * 1000.0)
-    return solver.key_depth * torch.sum(torch.where(sign != 0, wrong, 0.0) ** 2)
+    wrong = torch.where(sign != 0, wrong, 0.0)
+    # Quadratic over the last millimetre, linear beyond: far from its key a fingertip is led by
+    # its target (the barrier is for the boundary frames' millimetre), so a stretched hand's
+    # first iterations are not dominated by it.
+    cap = solver.key_depth_reach_mm
+    huber = torch.where(wrong < cap, wrong**2, 2 * cap * wrong - cap**2)
+    return solver.key_depth * torch.sum(huber)
 
 
 def _forward(models, dofs: torch.Tensor, betas: torch.Tensor) -> torch.Tensor:
