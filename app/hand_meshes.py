@@ -55,8 +55,11 @@ class FittedHandMeshes:
     @classmethod
     def from_result(cls, path: str | os.PathLike[str]) -> FittedHandMeshes:
         """From a fit or IK result file; ``KeyError``/``ValueError``/``OSError`` if unusable."""
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {key: np.asarray(data[key]) for key in PARAMETER_KEYS}
+        return cls.from_arrays(read_parameters(path))
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, NDArray]) -> FittedHandMeshes:
+        """From the arrays :func:`read_parameters` gives; ``ValueError`` if their shapes are off."""
         frames = len(arrays["pose"])
         expected = {"global_orient": (frames, 2, 3), "pose": (frames, 2, 45),
                     "transl": (frames, 2, 3), "betas": (2, 10), "fitted": (frames, 2)}  # fmt: skip
@@ -126,6 +129,13 @@ class FittedHandMeshes:
                 )
                 verts[fitted, hand] = out.verts.numpy()
         return verts
+
+
+def read_parameters(path: str | os.PathLike[str]) -> dict[str, NDArray]:
+    """The hand model's parameters of a fit or IK result file (:data:`PARAMETER_KEYS`);
+    ``KeyError``/``ValueError``/``OSError`` if unusable."""
+    with np.load(path, allow_pickle=False) as data:
+        return {key: np.asarray(data[key]) for key in PARAMETER_KEYS}
 
 
 @functools.cache

@@ -710,13 +710,12 @@ class MainWindow(QMainWindow):
             self.scene3d.set_motion(None)
         else:
             self.scene3d.set_motion(motion.joints, motion.pressed, self.document.session.fps)
-        # The meshes and the fingering in a later turn: the window answers in between.
-        QTimer.singleShot(0, self, self._motion_details)
+        # The meshes and the fingering a moment later: the window answers in between.
+        QTimer.singleShot(5, self, lambda: self._motion_details(self.data, motion))
 
-    def _motion_details(self) -> None:
-        if self.document is None or self.data is None:
-            return
-        motion = self.data.motion
+    def _motion_details(self, data, motion) -> None:
+        if self.document is None or self.data is not data or data.motion is not motion:
+            return  # the motion changed since: its own update follows
         if motion is not None:
             self._show_hand_meshes()
         self._update_fingering()

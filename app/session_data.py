@@ -42,6 +42,8 @@ from pipeline.reconstruction.triangulation import (
 )
 from pipeline.stages import STAGES, Freshness
 
+#: Between two views' updates when a read arrives (ms): long enough for the window to answer.
+ANNOUNCE_MS = 5
 #: Meshes are shown only where the fitted joints' fingertips are the mesh's own, within this.
 MESH_TIP_TOLERANCE_MM = 2.0
 
@@ -92,6 +94,7 @@ class SessionData(QObject):
         self._overrides_edited_while_loading = False
         self._announcing = False
         self._rejections = None  # (the triangulation they are of, RejectionFigures)
+        self._mesh_parameters = None  # of the motion's result, read by the loader
         document.offsetsChanged.connect(self._offsets_changed)
         document.overridesChanged.connect(self._overrides_changed)
 
@@ -154,8 +157,9 @@ class SessionData(QObject):
         self._rejections = (arrays.triangulation, arrays.rejections) if same else None
         self.triangulation_edited = False
         self._motion, self._motion_loaded = arrays.motion, True
+        self._mesh_parameters = arrays.mesh_parameters
         self._fingering = (arrays.midi_offset_s, arrays.fingering) if arrays.fingering else None
-        # One view's update per turn of the event loop, so that the window answers in between.
+        # One view's update at a time, a few milliseconds apart: the window answers in between.
         steps = [
             self.detectionsChanged.emit,
             self._reapply_overrides,
@@ -175,7 +179,7 @@ class SessionData(QObject):
             self.loadedChanged.emit(True)
             return
         steps[0]()
-        QTimer.singleShot(0, self, lambda: self._announce(steps[1:]))
+        QTimer.singleShot(ANNOUNCE_MS, self, lambda: self._announce(steps[1:]))
 
     def _reapply_overrides(self) -> None:
         if self._overrides_edited_while_loading:
@@ -280,7 +284,7 @@ class SessionData(QObject):
         if background:
             self.start_loading(keypoints=False)
             return
-        self._fingering = None
+        self._fingering = self._mesh_parameters = None
         self._triangulation, self._triangulation_loaded = None, False
         self.triangulation_edited = False
         self._motion, self._motion_loaded = None, False
@@ -355,7 +359,10 @@ class SessionData(QObject):
             return None
         path = STAGES[motion.stage].result_path(self.document.root)
         try:
-            meshes = FittedHandMeshes.from_result(path)
+            if self._mesh_parameters is not None:
+                meshes = FittedHandMeshes.from_arrays(self._mesh_parameters)
+            else:
+                meshes = FittedHandMeshes.from_result(path)
         except (OSError, ValueError, KeyError, EOFError) as error:
             self.warning.emit(f"{path}: no hand meshes ({error})")
             return None

@@ -72,6 +72,8 @@ class SessionArrays:
         Its :class:`~pipeline.reconstruction.triangulation.RejectionFigures` over the detections.
     motion
         The most refined motion there is.
+    mesh_parameters
+        The hand model's parameters of that motion's result, for its meshes (``None``: none).
     fingering
         ``(NoteFingering, FingeringStatistics)`` of the motion at ``midi_offset_s``, or ``None``.
     warnings
@@ -86,6 +88,7 @@ class SessionArrays:
     triangulation: Any = None
     rejections: Any = None
     motion: Motion | None = None
+    mesh_parameters: dict[str, Any] | None = None
     fingering: tuple[Any, Any] | None = None
     warnings: list[str] = field(default_factory=list)
 
@@ -104,6 +107,7 @@ def load_arrays(capture: Capture, keypoints: bool, progress: Progress) -> Sessio
     progress(0.7, "reading the motion")
     arrays.motion = load_motion(capture, arrays.warnings)
     if arrays.motion is not None:
+        arrays.mesh_parameters = _mesh_parameters(capture, arrays.motion)
         progress(0.85, "reading the fingering")
         arrays.fingering = _fingering(capture, arrays.motion)
     progress(1.0, "loaded")
@@ -164,6 +168,19 @@ def load_motion(capture: Capture, warnings: list[str]) -> Motion | None:
             return Motion(joints, motion_pressed_keys(joints), stage.name)
         warnings.append(f"{path}: joints of shape {joints.shape}, expected (F, 2, 21, 3)")
     return None
+
+
+def _mesh_parameters(capture: Capture, motion: Motion) -> dict[str, NDArray] | None:
+    """The hand model's parameters of the motion's result, when it holds them (else ``None``:
+    the session data reads them itself and says why)."""
+    from app.hand_meshes import read_parameters
+
+    if not STAGES[motion.stage].hand_model:
+        return None
+    try:
+        return read_parameters(STAGES[motion.stage].result_path(capture.session.root))
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
 
 
 def _fingering(capture: Capture, motion: Motion):
