@@ -108,11 +108,15 @@ def test_process_refuses_a_session_another_writer_holds(small_synthetic_session,
 def test_two_process_runs_at_once_never_both_write(small_synthetic_session, tmp_path):
     folder = tmp_path / "session"
     shutil.copytree(small_synthetic_session, folder)
-    command = [sys.executable, "main.py", "process", str(folder)]
-    runs = [
-        subprocess.Popen(command, cwd=ROOT, stderr=subprocess.PIPE, text=True) for _ in range(2)
-    ]
-    outcomes = [(run.wait(timeout=300), run.stderr.read()) for run in runs]
+    command = [sys.executable, "main.py", "process", str(folder), "--force"]
+    first = subprocess.Popen(command, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    # The second starts once the first writes (on a loaded machine the first could otherwise
+    # be done before the second has started, and both would rightly succeed).
+    deadline = time.monotonic() + 120
+    while lock_holder(folder) is None and first.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    second = subprocess.Popen(command, cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    outcomes = [(run.wait(timeout=300), run.stderr.read()) for run in (first, second)]
     codes = sorted(code for code, _ in outcomes)
     assert codes == [0, 2], outcomes
     refused = next(err for code, err in outcomes if code == 2)
