@@ -53,6 +53,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from pipeline.core.atomic import replace_folder
 from pipeline.core.errors import InputError
 from pipeline.core.hand_dofs import clamp_to_limits, dofs_to_rotations
 from pipeline.core.hand_model import HandModel
@@ -952,7 +953,7 @@ def write_corpus(
         progress(1.0 - _WRITE_FRACTION, "writing metadata")
         infos = [_piece_info(job, report) for job, report in zip(jobs, reports, strict=True)]
         write_metadata(temporary, infos)
-        _move_into_place(temporary, root)
+        replace_folder(temporary, root)
     except BaseException:
         shutil.rmtree(temporary, ignore_errors=True)
         raise
@@ -1006,16 +1007,6 @@ def _is_corpus(root: Path) -> bool:
     return isinstance(entries, list) and all(
         isinstance(e, dict) and STUDIO_KEY in e for e in entries
     )
-
-
-def _move_into_place(temporary: Path, out: Path) -> None:
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-    os.replace(temporary, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def _piece_info(job: _Job, report: PieceReport) -> PieceInfo:

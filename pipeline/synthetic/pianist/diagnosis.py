@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from pipeline.core.metrics import KeyPressScores, key_press_scores_during_notes
 from pipeline.core.midi import Notes, note_frames, piano_roll
 from pipeline.core.piano import GRAND, PianoGeometry, pressed_keys
+from pipeline.core.skeleton import FINGERTIPS
 from pipeline.data.dataset import FPS
 from pipeline.synthetic.pianist.articulation import reachable
 from pipeline.synthetic.pianist.fingering_plan import CHORD_WINDOW_S, FingeringCosts
@@ -36,7 +37,6 @@ REPEAT_S = 0.12
 LEAP_SPEED_M_S = 1.2
 LEAP_MIN_M = 0.05
 COLLISION_M = 0.075
-_TIPS = (4, 8, 12, 16, 20)  # thumb to little finger in the contract's joint order
 
 
 class Cause(StrEnum):
@@ -118,7 +118,7 @@ def diagnose(
     """
     frames = len(joints)
     held = piano_roll(notes, fps, frames)
-    tips = joints[:, :, list(_TIPS)]  # (F, 2, 5, 3)
+    tips = joints[:, :, list(FINGERTIPS)]  # (F, 2, 5, 3)
     per_tip = pressed_keys(tips.reshape(frames, 10, 1, 3), geometry=geometry)  # (F, 10, 88)
     pressed = per_tip.any(axis=1)
     first, end = note_frames(notes, fps)
