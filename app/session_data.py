@@ -134,12 +134,6 @@ class SessionData(QObject):
             job.cancel()
             job.ended.connect(job.deleteLater)
 
-    def wait_loaded(self, timeout_s: float = 60.0) -> bool:
-        """Block until the background read ends (for closing and for tests)."""
-        if self._loading is not None:
-            self._loading.wait(timeout_s)
-        return self.loaded
-
     def _arrived(self, job: ProcessJob, arrays: SessionArrays) -> None:
         if job is not self._loading:
             discard_arrays(arrays)

@@ -150,16 +150,6 @@ def check_videos(capture: Capture) -> None:
             )
 
 
-def stage_inputs(capture: Capture, stage: str) -> dict[str, str]:
-    """The fingerprints of what ``stage`` reads, for ``capture`` as it is now."""
-    return STAGES[stage].inputs(capture)
-
-
-def stage_parameters(capture: Capture, stage: str) -> dict[str, Any]:
-    """The settings ``stage`` runs with by default (what its record holds)."""
-    return STAGES[stage].parameters(capture)
-
-
 def stage_status(capture: Capture, stage: str) -> Freshness:
     """Whether ``stage``'s result is missing, stale or fresh for ``capture`` as it is now."""
     return STAGES[stage].freshness(capture)

@@ -107,7 +107,6 @@ COLUMNS: tuple[str, ...] = (
 #: The item data role holding a cell's raw value (int or float; NaN for a missing error).
 SORT_ROLE = Qt.ItemDataRole.UserRole
 
-_FIRST_JOINT_OF_FINGER = np.array([0, 1, 5, 9, 13, 17])
 _NO_OVERRIDE, _FORCED_IN, _FORCED_OUT = range(3)
 
 
