@@ -162,8 +162,36 @@ def build_parser() -> argparse.ArgumentParser:
     )
     process.set_defaults(handler=_process)
 
+    synthesize = commands.add_parser(
+        "synthesize", help="make hand motion for a score: a synthesis result folder"
+    )
+    synthesize.add_argument("score", help="MIDI, MusicXML (.musicxml, .xml, .mxl) or .mscx file")
+    synthesize.add_argument("out", help="the result folder to write (new, empty or a result)")
+    synthesize.add_argument("--method", required=True, choices=("retrieval",))
+    synthesize.add_argument(
+        "--start", type=float, default=0.0, metavar="S", help="section start (s)"
+    )
+    synthesize.add_argument(
+        "--seconds", type=float, default=None, metavar="S", help="section length (s; to the end)"
+    )
+    synthesize.add_argument("--seed", type=int, default=0)
+    synthesize.add_argument(
+        "--data",
+        metavar="STORE",
+        help="motion store, or a dataset folder whose store is built once into the cache "
+        "(default: the store in resources/motion_store)",
+    )
+    synthesize.set_defaults(handler=_synthesize)
+
+    store = commands.add_parser(
+        "motion-store", help="build the motion store of a dataset folder (for synthesize --data)"
+    )
+    store.add_argument("data", help="a folder in the FürElise dataset layout")
+    store.add_argument("out", help="the store folder to write (new, empty or a store)")
+    store.set_defaults(handler=_motion_store)
+
     evaluate = commands.add_parser("evaluate", help="print the quality figures")
-    evaluate.add_argument("session")
+    evaluate.add_argument("session", help="a capture session or a synthesis result folder")
     evaluate.add_argument(
         "--json",
         action="store_true",
@@ -364,9 +392,64 @@ class _StderrProgress:
             self.next = fraction + self.step
 
 
+def _synthesize(args: argparse.Namespace) -> int:
+    from pipeline.core.progress import Progress
+    from pipeline.synthesis.synthesize import resolve_store, synthesize
+
+    def note(line: str) -> None:
+        print(f"main.py synthesize: {line}", file=sys.stderr)
+
+    store = resolve_store(
+        args.data, progress=Progress(_StderrProgress("motion-store", step=0.1)), note=note
+    )
+    report = synthesize(
+        args.score,
+        args.out,
+        store=store,
+        method=args.method,
+        start_s=args.start,
+        seconds=args.seconds,
+        seed=args.seed,
+        progress=Progress(_StderrProgress("synthesize", step=0.25)),
+    )
+    for warning in report.section.warnings:
+        note(warning)
+    found = report.retrieval
+    note(
+        f"wrote {report.folder}: {report.frames} frames from {len(found.clips)} clips of "
+        f"{store.hours * 60:.1f} min of motion (mean window distance "
+        f"{float(found.result.distance.mean()):.1f}; search {found.search_s:.2f} s)"
+    )
+    return EXIT_OK
+
+
+def _motion_store(args: argparse.Namespace) -> int:
+    from pipeline.core.progress import Progress
+    from pipeline.synthesis.store import build_store
+
+    store = build_store(args.data, args.out, progress=Progress(_StderrProgress("motion-store")))
+    print(
+        f"main.py motion-store: wrote {store.folder}: {len(store.pieces)} pieces, "
+        f"{store.hours * 60:.1f} min of motion",
+        file=sys.stderr,
+    )
+    return EXIT_OK
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     import json
 
+    from pipeline.synthesis_eval import is_synthesis_result
+
+    if is_synthesis_result(args.session):
+        from pipeline.core.progress import Progress
+        from pipeline.synthesis_eval import evaluate_synthesis
+        from pipeline.synthesis_eval import report_lines as synthesis_lines
+
+        progress = Progress(_StderrProgress("evaluate", step=0.25))
+        report = evaluate_synthesis(args.session, progress=progress)
+        print(json.dumps(report, indent=2) if args.json else "\n".join(synthesis_lines(report)))
+        return EXIT_OK
     from pipeline.reconstruction.evaluation import evaluate_session, report_lines
 
     report = evaluate_session(args.session)

@@ -1,0 +1,253 @@
+"""Music-based motion retrieval (paper section 4.2): a reference motion for a new score.
+
+1. The score's binary roll (:func:`pipeline.core.midi.piano_roll`, frames at 59.94 fps, frame 0 at
+   time 0) is cut into windows of 30 frames, stride 1 (a score shorter than 30 frames is padded
+   with silence).
+2. Each window gets its exact nearest dataset window, eq. 4 (:func:`.search.search`): least
+   squared L2 distance, ties to the lowest store index, never a window across two pieces.
+3. **Clips.** Consecutive score windows whose matches are consecutive dataset windows (the same
+   offset between score frame and store frame) form one clip: a stretch of one dataset piece,
+   played as it was captured. Overlapping windows of one clip agree on every frame they share,
+   so merging them is exact.
+4. **Cuts and blends.** Frame ``f`` of the score belongs to the window centred on it
+   (``j = f - 15``, clamped to the first and last window), so a cut between two clips lies in
+   the middle of the frames their windows share. Each frame is the weighted mean of what the
+   windows centred within :data:`BLEND_FRAMES` of it give it, weights a triangle (``h + 1 -
+   |u|`` at ``u`` frames off): inside a clip every such window gives the same source frame and
+   the motion is the dataset's own; at a cut the two clips cross-fade over ``2 h + 1`` frames
+   (about 0.15 s). Joints and translations are averaged; rotations (wrist and the 15 finger
+   joints) are averaged as matrices and projected back onto rotations (chordal mean).
+5. **Windows with no notes** match the lightest dataset window, the first one without a key
+   down (a piece's lead-in, where the hands come to the keys): rests longer than half a second
+   show that stretch, faded in and out like any clip.
+6. **Hand shape.** Each hand's shape is that of the piece supplying most of its frames. The
+   joints are the dataset's own (blended), so where clips come from hands of other shapes the
+   parameters with this shape reproduce them only approximately; stores of one subject (the
+   default one) have one shape.
+
+Per frame the result names its source: the store piece and frame of the window it belongs to
+(``source_piece``, ``source_frame``) and the share of the blend weight that source had (1 away
+from cuts).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from pipeline.core.midi import Notes, piano_roll
+from pipeline.core.progress import Progress, no_progress
+from pipeline.core.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from pipeline.data.dataset import FPS, ManoParams
+from pipeline.synthesis.search import WINDOW, SearchResult, search
+from pipeline.synthesis.store import MotionStore
+
+__all__ = ["BLEND_FRAMES", "Clip", "Retrieval", "retrieve"]
+
+BLEND_FRAMES = 4
+"""Half-width ``h`` of the cross-fade at a cut between clips, in frames."""
+
+_CENTRE = WINDOW // 2
+
+
+@dataclass(frozen=True)
+class Clip:
+    """A run of score windows matched to consecutive windows of one store piece.
+
+    Attributes
+    ----------
+    first_window, last_window
+        Score windows ``first_window..last_window`` (their first frames).
+    piece
+        Index of the store piece.
+    piece_frame
+        The piece's frame matched to score frame ``first_window``.
+    mean_distance
+        Mean eq.-4 distance of the clip's windows (frame-keys).
+    """
+
+    first_window: int
+    last_window: int
+    piece: int
+    piece_frame: int
+    mean_distance: float
+
+    def as_json(self, store: MotionStore) -> dict[str, Any]:
+        return {
+            "score_frames": [self.first_window, self.last_window + WINDOW],
+            "piece_id": store.pieces[self.piece].piece_id,
+            "piece_frame": self.piece_frame,
+            "mean_distance": round(self.mean_distance, 3),
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class Retrieval:
+    """A reference motion for a score, and where each frame came from.
+
+    Attributes
+    ----------
+    joints
+        (F, 2, 21, 3) float32 metres, piano frame.
+    mano
+        ``(left, right)`` parameters over the F frames.
+    source_piece, source_frame
+        (F,) int64: the store piece and that piece's frame each score frame came from.
+    source_weight
+        (F,) float32: that source's share of the frame's blend (1 inside a clip).
+    clips
+        The clips in score order.
+    result
+        The search's answer per window.
+    search_s, merge_s
+        Seconds spent searching and merging.
+    """
+
+    joints: NDArray[np.float32]
+    mano: tuple[ManoParams, ManoParams]
+    source_piece: NDArray[np.int64]
+    source_frame: NDArray[np.int64]
+    source_weight: NDArray[np.float32]
+    clips: tuple[Clip, ...]
+    result: SearchResult
+    search_s: float
+    merge_s: float
+
+    @property
+    def frames(self) -> int:
+        return len(self.joints)
+
+
+def retrieve(
+    store: MotionStore, notes: Notes, frames: int, *, progress: Progress | None = None
+) -> Retrieval:
+    """Retrieve a reference motion of ``frames`` frames for ``notes`` (frame ``i`` at ``i / FPS``).
+
+    Parameters
+    ----------
+    store
+        The motion to retrieve from.
+    notes
+        The score, seconds from its time 0.
+    frames
+        Frames of motion to make (>= 1).
+    progress
+        Reports.
+
+    Returns
+    -------
+    Retrieval
+    """
+    progress = progress or no_progress()
+    if frames < 1:
+        raise ValueError(f"frames must be >= 1, got {frames}")
+    roll = piano_roll(notes, FPS, max(frames, WINDOW))
+    windows = len(roll) - WINDOW + 1
+    progress(0.0, f"searching {windows} windows in {store.hours * 60:.1f} min of motion")
+    began = time.perf_counter()
+    result = search(store.index, roll)
+    searched = time.perf_counter()
+    progress(0.8, "merging the retrieved windows")
+    window = np.clip(np.arange(frames) - _CENTRE, 0, len(result.match) - 1)
+    offsets = np.arange(-BLEND_FRAMES, BLEND_FRAMES + 1)
+    around = np.clip(window[:, None] + offsets, 0, len(result.match) - 1)  # (F, K)
+    weights = (BLEND_FRAMES + 1 - np.abs(offsets)).astype(np.float64)
+    sources = result.match[around] + (np.arange(frames)[:, None] - around)  # store frames
+    primary = result.match[window] + (np.arange(frames) - window)
+    share = ((sources == primary[:, None]) * weights).sum(axis=1) / weights.sum()
+    joints, mano = _blend(store, sources, weights, primary)
+    piece = store.piece_of(primary)
+    progress(1.0, "retrieved")
+    return Retrieval(
+        joints=joints,
+        mano=mano,
+        source_piece=piece,
+        source_frame=primary - store.piece_start[piece],
+        source_weight=share.astype(np.float32),
+        clips=_clips(store, result),
+        result=result,
+        search_s=searched - began,
+        merge_s=time.perf_counter() - searched,
+    )
+
+
+def _clips(store: MotionStore, result: SearchResult) -> tuple[Clip, ...]:
+    offset = result.match - np.arange(len(result.match))
+    starts = np.flatnonzero(np.concatenate([[True], offset[1:] != offset[:-1]]))
+    ends = np.concatenate([starts[1:], [len(offset)]]) - 1
+    pieces = store.piece_of(result.match[starts])
+    return tuple(
+        Clip(
+            first_window=int(a),
+            last_window=int(b),
+            piece=int(p),
+            piece_frame=int(result.match[a] - store.piece_start[p]),
+            mean_distance=float(result.distance[a : b + 1].mean()),
+        )
+        for a, b, p in zip(starts, ends, pieces, strict=True)
+    )
+
+
+def _blend(
+    store: MotionStore,
+    sources: NDArray[np.int64],
+    weights: NDArray[np.float64],
+    primary: NDArray[np.int64],
+) -> tuple[NDArray[np.float32], tuple[ManoParams, ManoParams]]:
+    """Each frame's weighted mean of its source frames ((F, K) store frames, (K,) weights);
+    frames whose sources all agree are copied as they are."""
+    joints = np.asarray(store.joints[primary], dtype=np.float64)
+    translation = np.asarray(store.translation[primary], dtype=np.float64)
+    rotation = np.asarray(store.rotation[primary], dtype=np.float64)
+    pose = np.asarray(store.pose[primary], dtype=np.float64)
+    mixed = np.flatnonzero((sources != primary[:, None]).any(axis=1))
+    if len(mixed):
+        w = weights / weights.sum()
+        src = sources[mixed]  # (k, K)
+        joints[mixed] = np.einsum("k,fk...->f...", w, np.asarray(store.joints[src], np.float64))
+        translation[mixed] = np.einsum(
+            "k,fk...->f...", w, np.asarray(store.translation[src], np.float64)
+        )
+        rotation[mixed] = _mean_rotation(np.asarray(store.rotation[src], np.float64), w)
+        pose[mixed] = _mean_pose(np.asarray(store.pose[src], np.float64), w)
+    shapes = _shapes(store, primary)
+    mano = tuple(
+        ManoParams(
+            global_translation=translation[:, h].astype(np.float32),
+            global_rotation=rotation[:, h].astype(np.float32),
+            pose=pose[:, h].astype(np.float32),
+            shape=shapes[h],
+        )
+        for h in range(2)
+    )
+    return joints.astype(np.float32), (mano[0], mano[1])
+
+
+def _mean_rotation(matrices: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(f, K, ..., 3, 3) rotations, (K,) weights -> (f, ..., 3, 3): the chordal L2 mean."""
+    summed = np.einsum("k,fk...->f...", w, matrices)
+    u, _, vt = np.linalg.svd(summed)
+    fix = np.ones(summed.shape[:-1])
+    fix[..., -1] = np.sign(np.linalg.det(u @ vt))  # a proper rotation, not a reflection
+    return (u * fix[..., None, :]) @ vt
+
+
+def _mean_pose(pose: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(f, K, 2, 45) axis-angle poses -> (f, 2, 45), joint by joint through rotation matrices."""
+    f, k = pose.shape[:2]
+    matrices = axis_angle_to_matrix(torch.from_numpy(pose.reshape(f, k, 2, 15, 3))).numpy()
+    mean = _mean_rotation(matrices, w)
+    return matrix_to_axis_angle(torch.from_numpy(mean)).numpy().reshape(f, 2, 45)
+
+
+def _shapes(store: MotionStore, primary: NDArray[np.int64]) -> tuple[NDArray, NDArray]:
+    """Each hand's shape: that of the piece supplying the most frames."""
+    pieces = store.piece_of(primary)
+    most = int(np.bincount(pieces).argmax())
+    shape = np.asarray(store.shape[most], dtype=np.float32)
+    return shape[0].copy(), shape[1].copy()

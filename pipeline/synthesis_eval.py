@@ -1,0 +1,124 @@
+"""``main.py evaluate OUT`` on a synthesis result folder: the contract's JSON of kind "synthesis".
+
+Key-press figures as for captures (:func:`pipeline.core.metrics.key_press_scores_during_notes`):
+per frame from the first note-on to the last note-off of ``score.mid``, the keys the motion's
+fingertips press against the keys the score holds. For a kinematic result the figures are the
+result's ``motion.pkl`` (``source`` "fingertips"); each reference is scored as it is (``f1``)
+and after the capture's MIDI-based IK (:func:`pipeline.reconstruction.midi_ik.run_ik`) applied to
+its hand parameters with no move limit (``f1_after_ik``): the kinematic reference the physics
+starts from.
+
+This module sits above :mod:`pipeline.synthesis` and :mod:`pipeline.reconstruction`, which never
+import each other.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
+from pipeline.core.midi import Notes, piano_roll
+from pipeline.core.progress import Progress, no_progress
+from pipeline.core.rotations import matrix_to_axis_angle
+from pipeline.data.dataset import FPS, DatasetPiece
+from pipeline.reconstruction.midi_ik import run_ik
+from pipeline.synthesis.result import read_result
+
+__all__ = ["evaluate_synthesis", "is_synthesis_result", "key_press_figures", "report_lines"]
+
+
+def is_synthesis_result(folder: str | os.PathLike[str]) -> bool:
+    """Whether ``folder`` holds a ``synthesis.json``."""
+    from pipeline.synthesis.result import RESULT_FILE
+
+    return os.path.isfile(os.path.join(folder, RESULT_FILE))
+
+
+def key_press_figures(joints: np.ndarray, notes: Notes) -> dict[str, float | None]:
+    """Precision, recall and F1 of the keys (F, 2, 21, 3) joints press against ``notes``."""
+    pressed = motion_pressed_keys(joints)
+    held = piano_roll(notes, FPS, len(joints))
+    scores = key_press_scores_during_notes(pressed, held)
+    return {"precision": scores.precision, "recall": scores.recall, "f1": scores.f1}
+
+
+def evaluate_synthesis(
+    folder: str | os.PathLike[str], *, ik: bool = True, progress: Progress | None = None
+) -> dict[str, Any]:
+    """The contract's ``evaluate --json`` object for a synthesis result folder.
+
+    Parameters
+    ----------
+    folder
+        The result folder.
+    ik
+        Also run the MIDI-based IK on each reference (``f1_after_ik``; ``None`` without).
+    progress
+        Reports (one part per reference).
+
+    Raises
+    ------
+    InputError
+        The folder or one of its files is bad.
+    """
+    progress = progress or no_progress()
+    result = read_result(folder)
+    figures = key_press_figures(result.motion.joints, result.notes)
+    references = {}
+    count = max(len(result.references), 1)
+    for k, (name, piece) in enumerate(result.references.items()):
+        part = progress.part(k / count, (k + 1) / count, name)
+        after = _after_ik(piece, result.notes, part)["f1"] if ik else None
+        references[name] = {
+            "f1": key_press_figures(piece.joints, result.notes)["f1"],
+            "f1_after_ik": after,
+        }
+    progress(1.0, "evaluated")
+    return {
+        "kind": "synthesis",
+        "method": result.manifest.get("method"),
+        "frames": len(result.motion.joints),
+        "source": "fingertips",
+        **figures,
+        "references": references,
+    }
+
+
+def _after_ik(piece: DatasetPiece, notes: Notes, progress: Progress) -> dict[str, float | None]:
+    """Key-press figures of a reference after MIDI-based IK with no move limit."""
+    left, right = piece.mano
+    rotations = np.stack([left.global_rotation, right.global_rotation], axis=1)
+    orient = matrix_to_axis_angle(torch.from_numpy(rotations.astype(np.float64))).numpy()
+    fit = {
+        "joints": piece.joints,
+        "global_orient": orient.astype(np.float32),
+        "pose": np.stack([left.pose, right.pose], axis=1),
+        "transl": np.stack([left.global_translation, right.global_translation], axis=1),
+        "betas": np.stack([left.shape, right.shape]),
+    }
+    corrected = run_ik(fit, notes, FPS, max_move_m=math.inf, progress=progress)
+    return key_press_figures(corrected.joints, notes)
+
+
+def report_lines(report: dict[str, Any]) -> list[str]:
+    """The figures for people, one line each."""
+
+    def show(value: float | None) -> str:
+        return "n/a" if value is None else f"{value:.3f}"
+
+    lines = [
+        f"synthesis ({report['method']}), {report['frames']} frames, keys from "
+        f"{report['source']}: precision {show(report['precision'])}, recall "
+        f"{show(report['recall'])}, F1 {show(report['f1'])}"
+    ]
+    for name, figures in report["references"].items():
+        lines.append(
+            f"reference {name}: F1 {show(figures['f1'])}, after MIDI-based IK "
+            f"{show(figures['f1_after_ik'])}"
+        )
+    return lines
