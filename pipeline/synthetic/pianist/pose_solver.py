@@ -73,6 +73,8 @@ class SolverWeights:
     key_depth: float = 5000.0
     key_depth_margin: float = 0.0005
     key_depth_reach_mm: float = 1.0
+    # The wrist position's unit in the optimiser's variables (see solve_poses).
+    translation_unit_m: float = 0.05
     iterations: int = 300
 
 
@@ -114,6 +116,7 @@ def solve_poses(
     press_z: NDArray[np.float64] | None = None,
     down: NDArray[np.bool_] | None = None,
     solver: SolverWeights | None = None,
+    initial: NDArray[np.float64] | None = None,
     progress: Progress | None = None,
 ) -> HandPoses:
     """Poses of both hands that put the fingertips on their targets.
@@ -137,6 +140,9 @@ def solve_poses(
         (F, 2, 5) the height (m) of the press depth of the key under each pressing fingertip
         (NaN where none) and whether the key must be down there (else up); ``None``: no
         barrier.
+    initial
+        (F, 2, 27) DoFs to start from (an earlier solve of the same targets); ``None``: relaxed
+        hands placed on the targets.
     """
     solver = solver or SolverWeights()
     progress = progress or no_progress()
@@ -146,13 +152,22 @@ def solve_poses(
     press = torch.as_tensor(pressing, device=device)
     beta = torch.as_tensor(betas, dtype=torch.float64, device=device)
     depth = _key_depth(press_z, down, target.shape[:3], device)
-    dofs = _initial_dofs(models, beta, target, centre, device)
+    if initial is None:
+        dofs = _initial_dofs(models, beta, target, centre, device)
+    else:
+        dofs = torch.as_tensor(initial, dtype=torch.float64, device=device).clone()
     yaw = _forearm_yaw(torch.as_tensor(centre, dtype=torch.float64, device=device))
     lo, hi = dof_limits(torch.float64, device)
     relaxed = relaxed_dofs().to(device)
-    dofs.requires_grad_(True)
+    # The optimiser's variables: angles in radians, the wrist's position in units of
+    # ``translation_unit_m``, so that a unit step of either moves a fingertip about as far
+    # (a joint's lever is a few centimetres): in metres the position's curvature is hundreds
+    # of times the angles', and L-BFGS spends its iterations on that imbalance.
+    unit = torch.ones(NUM_DOFS, dtype=torch.float64, device=device)
+    unit[:3] = solver.translation_unit_m
+    scaled = (dofs / unit).requires_grad_(True)
     optimiser = torch.optim.LBFGS(
-        [dofs],
+        [scaled],
         lr=1.0,
         max_iter=solver.iterations,
         history_size=20,
@@ -164,6 +179,7 @@ def solve_poses(
 
     def closure() -> torch.Tensor:
         optimiser.zero_grad()
+        dofs = scaled * unit
         joints = _forward(models, dofs, beta)
         loss = _loss(dofs, joints, target, weight, press, yaw, relaxed, lo, hi, solver)
         loss = loss + _key_depth_loss(joints, depth, solver) / dofs.shape[0]
@@ -181,7 +197,7 @@ def solve_poses(
     finally:
         torch.set_num_threads(threads)
     with torch.no_grad():
-        final = clamp_to_limits(dofs.detach())
+        final = clamp_to_limits(scaled.detach() * unit)
         joints = _forward(models, final, beta)
         error = torch.linalg.norm(joints[:, :, FINGERTIPS] - target, dim=-1) * 1000
     return HandPoses(

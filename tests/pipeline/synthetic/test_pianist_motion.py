@@ -7,10 +7,14 @@ import pytest
 import torch
 
 from pipeline.core.hand_dofs import dof_limits
+from pipeline.core.hand_model import HandModel
 from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
 from pipeline.core.midi import Notes, piano_roll
-from pipeline.synthetic.corpus import Score, perform_score
-from pipeline.synthetic.pianist.performer import perform
+from pipeline.core.skeleton import SIDES
+from pipeline.synthetic.corpus import Score, perform_score, score_from_exercise
+from pipeline.synthetic.exercises import block_chords
+from pipeline.synthetic.pianist.performer import perform, plan_performance
+from pipeline.synthetic.pianist.pose_solver import SolverWeights, solve_poses
 from pipeline.synthetic.repertoire import two_octave_leaps
 
 FPS = 59.94
@@ -99,3 +103,29 @@ def test_the_first_and_last_frame_of_every_note_press_its_key(played):
     for onset, offset, key in zip(notes.onset_s, notes.offset_s, notes.key, strict=True):
         first, last = np.searchsorted(times, onset), np.searchsorted(times, offset) - 1
         assert pressed[first, int(key)] and pressed[last, int(key)]
+
+
+def test_a_small_hand_holds_every_note_of_close_block_chords():
+    # Close triads with a black key in the middle (A, D and E major) at hand 0.9: with the
+    # wrist's position in metres among the solver's variables, 120 iterations left a ring or
+    # index finger beside its black key for the whole chord (F1 0.96).
+    played = perform_score(score_from_exercise(block_chords("A3", tempo_bpm=108)), hand_scale=0.9)
+    assert played.f1 >= 0.99
+    pressed = motion_pressed_keys(played.joints)
+    notes = played.notes
+    for onset, offset, key in zip(notes.onset_s, notes.offset_s, notes.key, strict=True):
+        frames = pressed[int(np.ceil(onset * FPS)) : int(np.ceil(offset * FPS)), int(key)]
+        assert frames.mean() >= 0.8
+
+
+def test_a_solve_goes_on_from_the_poses_it_is_given():
+    notes, hands = passage()
+    times = np.arange(int(2.6 * FPS)) / FPS
+    plan = plan_performance(notes, times, hands=hands)
+    models = tuple(HandModel(side, dtype=torch.float64) for side in SIDES)
+    args = (plan.tips, plan.weights, plan.pressing, plan.centre, models, np.zeros((2, 10)))
+    depth = {"press_z": plan.press_z, "down": plan.down}
+    first = solve_poses(*args, **depth, solver=SolverWeights(iterations=15))
+    again = solve_poses(*args, **depth, solver=SolverWeights(iterations=15), initial=first.dofs)
+    pressing = plan.pressing
+    assert np.mean(again.tip_error_mm[pressing]) < 0.8 * np.mean(first.tip_error_mm[pressing])
