@@ -103,7 +103,7 @@ MIN_F1 = 0.97
 
 @dataclass(frozen=True)
 class CorpusSolver:
-    """How the corpus solves poses: fast first, again with the demo's settings where needed.
+    """How the corpus solves poses: fast first, then further where needed.
 
     Attributes
     ----------
@@ -112,7 +112,9 @@ class CorpusSolver:
         instead of 300.
     retry
         Settings for a window whose own key-press F1 falls below ``retry_below_f1`` after the
-        first solve (the demo's: 300 iterations); the better of the two is kept. ``None``: never.
+        first solve: the solve goes on from the first one's poses for ``retry.iterations``
+        more (180: 300 in all, the demo's count); the better of the two is kept. ``None``:
+        never.
     retry_below_f1
         See ``retry``. 0.99, the median the repertoire asks for: 120 iterations leave some
         windows unconverged (a fingertip a millimetre short of its key's press depth), and
@@ -122,7 +124,7 @@ class CorpusSolver:
     """
 
     first: SolverWeights = field(default_factory=lambda: SolverWeights(iterations=120))
-    retry: SolverWeights | None = field(default_factory=SolverWeights)
+    retry: SolverWeights | None = field(default_factory=lambda: SolverWeights(iterations=180))
     retry_below_f1: float = 0.99
     window_s: float = 12.0
     overlap_s: float = 1.5
@@ -136,8 +138,8 @@ class CorpusSolver:
 
 
 CORPUS_SOLVER = CorpusSolver()
-"""The corpus's default: windows of 12 s, 120 iterations, 300 where a window's key-press F1 is
-below 0.99 (``docs/corpus.md`` has the figures)."""
+"""The corpus's default: windows of 12 s, 120 iterations, 180 more where a window's key-press F1
+is below 0.99 (``docs/corpus.md`` and ``docs/synthetic.md`` have the figures)."""
 
 FRAME_MARGIN_S = 0.004
 """Every onset and offset is kept this far from the frame times (see :func:`_clear_of_frames`)."""
@@ -622,16 +624,20 @@ class _Solved:
 
 
 def _solve_window(window: _Window, solver: CorpusSolver, device: str = "cpu") -> _Solved:
-    """Solve a window; solve it again with ``solver.retry`` if its key presses are off."""
+    """Solve a window; go on solving it with ``solver.retry`` if its key presses are off."""
     first = _solve_once(window, solver.first, device)
     if solver.retry is None or first.f1 is None or first.f1 >= solver.retry_below_f1:
         return first
-    second = _solve_once(window, solver.retry, device)
+    # From the first solve's poses: a fresh start would redo its iterations.
+    second = _solve_once(window, solver.retry, device, initial=first.dofs)
     best = second if (second.f1 or 0.0) >= first.f1 else first
     return _Solved(best.dofs, best.f1, retried=True)
 
 
-def _solve_once(window: _Window, weights: SolverWeights, device: str) -> _Solved:
+def _solve_once(
+    window: _Window, weights: SolverWeights, device: str, initial: NDArray | None = None
+) -> _Solved:
+    """One solve of ``window`` (from ``initial`` (W, 2, 27) DoFs where given)."""
     w = window
     models = _models(device)
     poses = solve_poses(
@@ -644,6 +650,7 @@ def _solve_once(window: _Window, weights: SolverWeights, device: str) -> _Solved
         press_z=w.press_z,
         down=w.down,
         solver=weights,
+        initial=initial,
     )
     f1 = key_press_scores_during_notes(motion_pressed_keys(poses.joints), w.held).f1
     return _Solved(poses.dofs, f1, retried=False)
