@@ -595,11 +595,14 @@ def search_brute_force(
     match, distance
         (N - 29,) int64 each: argmin of the squared L2 distance, lowest index on ties.
     """
-    dataset = np.asarray(dataset, dtype=np.int64)
-    query = np.asarray(query, dtype=np.int64)
+    dataset = np.asarray(dataset, dtype=np.float64)
+    query = np.asarray(query, dtype=np.float64)
     d_win = sliding_window_view(dataset, WINDOW, axis=0).reshape(len(dataset) - WINDOW + 1, -1)
     q_win = sliding_window_view(query, WINDOW, axis=0).reshape(len(query) - WINDOW + 1, -1)
-    distance = ((q_win[:, None, :] - d_win[None, :, :]) ** 2).sum(axis=2)
+    # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b, exact in float64 for these small integers.
+    product = q_win @ d_win.T
+    distance = (q_win.sum(axis=1)[:, None] + d_win.sum(axis=1)[None, :] - 2 * product).round()
+    distance = distance.astype(np.int64)
     if window_ok is not None:
         distance[:, ~np.asarray(window_ok, dtype=bool)] = np.iinfo(np.int64).max
     match = distance.argmin(axis=1)

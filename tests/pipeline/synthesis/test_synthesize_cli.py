@@ -1,0 +1,153 @@
+"""main.py synthesize --method retrieval and evaluate on its result, end to end on a tiny corpus."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+import main
+from pipeline.core.midi import Notes, piano_roll, read_midi, write_midi
+from pipeline.data.dataset import FPS
+from pipeline.synthesis.result import read_result
+from pipeline.synthesis.search import search_brute_force
+from pipeline.synthesis.store import build_store, open_store
+from pipeline.synthesis.synthesize import synthesize
+from tests.pipeline.synthesis.tiny import write_score, write_tiny_dataset
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth")
+    dataset = write_tiny_dataset(root / "data", pieces=3, seconds=4.0)
+    build_store(dataset, root / "store")
+    return root / "store"
+
+
+@pytest.fixture(scope="module")
+def result(store, tmp_path_factory):
+    root = tmp_path_factory.mktemp("result")
+    score = write_score(root / "score.mid", seconds=3.0)
+    out = root / "out"
+    code = main.main(
+        ["synthesize", str(score), str(out), "--method", "retrieval", "--data", str(store)]
+    )
+    assert code == 0
+    return out
+
+
+def test_the_result_folder_follows_the_contract(result, store):
+    manifest = json.loads((result / "synthesis.json").read_text())
+    assert manifest["format"] == "furelise-synthesis" and manifest["version"] == 1
+    assert manifest["method"] == "retrieval" and manifest["reference"] == ["retrieval"]
+    assert manifest["score"] == "score.mid" and manifest["fps"] == FPS
+    assert {"start_s", "seconds", "seed", "steps"} <= set(manifest)
+    assert all({"name", "parameters", "seconds"} <= set(step) for step in manifest["steps"])
+    read = read_result(result)
+    frames = len(read.motion.joints)
+    assert frames == int(np.ceil(manifest["seconds"] * FPS - 1e-9))
+    np.testing.assert_array_equal(read.references["retrieval"].joints, read.motion.joints)
+    with open(result / "reference" / "retrieval" / "motion.pkl", "rb") as handle:
+        data = pickle.load(handle)
+    assert set(data["left"]) == {"joints", "mano_params"}
+    assert data["left"]["joints"].shape == (frames, 21, 3)
+    assert data["right"]["mano_params"]["pose"].shape == (frames, 45)
+
+
+def test_each_frame_names_its_source_and_clips_copy_the_store(result, store):
+    opened = open_store(store)
+    extra = read_result(result).references["retrieval"].extra["furelise_studio"]
+    piece, frame = extra["source_piece"], extra["source_frame"]
+    weight = extra["source_weight"]
+    assert extra["source_pieces"] == [p.piece_id for p in opened.pieces]
+    joints = read_result(result).motion.joints
+    whole = weight == 1.0  # away from cuts the motion is the store's own frame
+    assert whole.any()
+    rows = opened.piece_start[piece[whole]] + frame[whole]
+    np.testing.assert_array_equal(joints[whole], opened.joints[rows])
+    assert np.all(frame >= 0)
+    assert np.all(frame < np.array([p.frames for p in opened.pieces])[piece])
+
+
+def test_the_clips_are_the_exact_matches_of_every_window(result, store):
+    opened = open_store(store)
+    clips = json.loads((result / "synthesis.json").read_text())["retrieval"]["clips"]
+    frames = len(read_result(result).motion.joints)
+    roll = piano_roll(read_midi(result / "score.mid").notes, FPS, max(frames, 30))
+    match, _ = search_brute_force(opened.roll, roll, opened.index.window_ok)
+    ids = [p.piece_id for p in opened.pieces]
+    from_clips = []
+    for clip in clips:
+        first, end = clip["score_frames"]
+        start = opened.piece_start[ids.index(clip["piece_id"])] + clip["piece_frame"]
+        from_clips += [start + k for k in range(end - 30 - first + 1)]
+    assert from_clips == match.tolist()
+
+
+def test_a_section_is_cut_and_moved_to_time_zero(store, tmp_path):
+    score = write_score(tmp_path / "score.mid", seconds=4.0)
+    synthesize(score, tmp_path / "out", store=open_store(store), start_s=1.0, seconds=1.5)
+    notes = read_midi(tmp_path / "out" / "score.mid").notes
+    original = read_midi(score).notes
+    expected = original[(original.onset_s >= 1.0) & (original.onset_s < 2.5)]
+    np.testing.assert_allclose(notes.onset_s, expected.onset_s - 1.0, atol=1e-3)
+    assert len(read_result(tmp_path / "out").motion.joints) == int(np.ceil(1.5 * FPS))
+
+
+def test_evaluate_reports_the_contracts_json_and_ik_helps(store, tmp_path, capsys):
+    score = write_score(tmp_path / "score.mid", seed=5, seconds=1.2)
+    out = tmp_path / "out"
+    assert (
+        main.main(
+            ["synthesize", str(score), str(out), "--method", "retrieval", "--data", str(store)]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    assert main.main(["evaluate", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["kind"] == "synthesis" and report["source"] == "fingertips"
+    assert report["method"] == "retrieval" and report["frames"] == len(
+        read_result(out).motion.joints
+    )
+    for key in ("precision", "recall", "f1"):
+        assert 0.0 <= report[key] <= 1.0
+    figures = report["references"]["retrieval"]
+    assert figures["f1"] == report["f1"]
+    assert figures["f1_after_ik"] >= figures["f1"]
+
+
+def _one_line_exit_2(capsys, argv):
+    code = main.main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert "\n" not in err and "Traceback" not in err
+    return err
+
+
+def test_bad_input_gives_one_line_and_exit_2(store, tmp_path, capsys):
+    out = str(tmp_path / "out")
+    base = ["--method", "retrieval", "--data", str(store)]
+    missing = str(tmp_path / "none.mid")
+    assert missing in _one_line_exit_2(capsys, ["synthesize", missing, out, *base])
+    silent = tmp_path / "silent.mid"
+    write_midi(silent, Notes.empty())
+    assert "no note" in _one_line_exit_2(capsys, ["synthesize", str(silent), out, *base])
+    text = tmp_path / "score.txt"
+    text.write_text("C D E")
+    assert "not a score" in _one_line_exit_2(capsys, ["synthesize", str(text), out, *base])
+    broken = tmp_path / "broken.mid"
+    broken.write_bytes(b"MThd\x00\x00")
+    assert str(broken) in _one_line_exit_2(capsys, ["synthesize", str(broken), out, *base])
+    score = str(write_score(tmp_path / "score.mid"))
+    not_store = tmp_path / "empty"
+    not_store.mkdir()
+    bad = ["synthesize", score, out, "--method", "retrieval", "--data", str(not_store)]
+    assert "neither a motion store" in _one_line_exit_2(capsys, bad)
+    late = ["synthesize", score, out, *base, "--start", "100"]
+    assert "no note" in _one_line_exit_2(capsys, late)
+    assert "--seconds" in _one_line_exit_2(capsys, [*late[:-2], "--seconds", "-1"])
+    (not_store / "synthesis.json").write_text("{")
+    assert "not readable JSON" in _one_line_exit_2(capsys, ["evaluate", str(not_store)])
