@@ -108,6 +108,9 @@ def write_result(
     _check_target(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     temporary = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(temporary, 0o777 & ~umask)  # mkdtemp makes it private
     try:
         write_midi(temporary / SCORE_FILE, notes, sustain=list(sustain))
         for name, reference in references.items():

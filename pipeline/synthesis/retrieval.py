@@ -32,6 +32,7 @@ from cuts).
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -57,32 +58,36 @@ _CENTRE = WINDOW // 2
 
 @dataclass(frozen=True)
 class Clip:
-    """A run of score windows matched to consecutive windows of one store piece.
+    """A stretch of the score played by one stretch of one store piece.
 
     Attributes
     ----------
-    first_window, last_window
-        Score windows ``first_window..last_window`` (their first frames).
+    first_frame, end_frame
+        Score frames ``[first_frame, end_frame)``.
     piece
         Index of the store piece.
     piece_frame
-        The piece's frame matched to score frame ``first_window``.
-    mean_distance
-        Mean eq.-4 distance of the clip's windows (frame-keys).
+        The piece's frame played at score frame ``first_frame``.
+    offset
+        Store frame minus score frame, the same over the clip.
+    windows
+        The score windows whose matches the clip plays (each an exact eq.-4 match).
     """
 
-    first_window: int
-    last_window: int
+    first_frame: int
+    end_frame: int
     piece: int
     piece_frame: int
-    mean_distance: float
+    offset: int
+    windows: tuple[int, ...]
 
-    def as_json(self, store: MotionStore) -> dict[str, Any]:
+    def as_json(self, store: MotionStore, result: SearchResult) -> dict[str, Any]:
         return {
-            "score_frames": [self.first_window, self.last_window + WINDOW],
+            "score_frames": [self.first_frame, self.end_frame],
             "piece_id": store.pieces[self.piece].piece_id,
             "piece_frame": self.piece_frame,
-            "mean_distance": round(self.mean_distance, 3),
+            "windows": list(self.windows),
+            "distances": [int(result.distance[w]) for w in self.windows],
         }
 
 
@@ -153,13 +158,9 @@ def retrieve(
     result = search(store.index, roll)
     searched = time.perf_counter()
     progress(0.8, "merging the retrieved windows")
-    window = np.clip(np.arange(frames) - _CENTRE, 0, len(result.match) - 1)
-    offsets = np.arange(-BLEND_FRAMES, BLEND_FRAMES + 1)
-    around = np.clip(window[:, None] + offsets, 0, len(result.match) - 1)  # (F, K)
-    weights = (BLEND_FRAMES + 1 - np.abs(offsets)).astype(np.float64)
-    sources = result.match[around] + (np.arange(frames)[:, None] - around)  # store frames
-    primary = result.match[window] + (np.arange(frames) - window)
-    share = ((sources == primary[:, None]) * weights).sum(axis=1) / weights.sum()
+    segments = _segments(result, frames)
+    sources, weights, primary = _sources(store, result, segments, frames)
+    share = weights[:, 0].astype(np.float32)
     joints, mano = _blend(store, sources, weights, primary)
     piece = store.piece_of(primary)
     progress(1.0, "retrieved")
@@ -168,29 +169,81 @@ def retrieve(
         mano=mano,
         source_piece=piece,
         source_frame=primary - store.piece_start[piece],
-        source_weight=share.astype(np.float32),
-        clips=_clips(store, result),
+        source_weight=share,
+        clips=_clips(store, result, segments),
         result=result,
         search_s=searched - began,
         merge_s=time.perf_counter() - searched,
     )
 
 
-def _clips(store: MotionStore, result: SearchResult) -> tuple[Clip, ...]:
-    offset = result.match - np.arange(len(result.match))
-    starts = np.flatnonzero(np.concatenate([[True], offset[1:] != offset[:-1]]))
-    ends = np.concatenate([starts[1:], [len(offset)]]) - 1
-    pieces = store.piece_of(result.match[starts])
-    return tuple(
-        Clip(
-            first_window=int(a),
-            last_window=int(b),
-            piece=int(p),
-            piece_frame=int(result.match[a] - store.piece_start[p]),
-            mean_distance=float(result.distance[a : b + 1].mean()),
-        )
-        for a, b, p in zip(starts, ends, pieces, strict=True)
-    )
+def _segments(result: SearchResult, frames: int) -> list[tuple[int, int, int]]:
+    """Cut the score's frames into ``(first, end, window)`` stretches, each played by one
+    retrieved window: at a cut at frame ``f``, of the windows starting at most 14 frames before
+    ``f`` (so that at least 16 of their frames lie ahead), the one at least distance (the latest
+    on ties, which reaches farthest), kept to its last frame."""
+    last = len(result.match) - 1
+    segments = []
+    first = 0
+    while first < frames:
+        lo, hi = max(0, first - (_CENTRE - 1)), min(first, last)
+        # Past the last window's centre the last window plays to the end.
+        window = last if lo > hi else hi - int(np.argmin(result.distance[lo : hi + 1][::-1]))
+        end = frames if window == last else min(window + WINDOW, frames)
+        segments.append((first, end, window))
+        first = end
+    return segments
+
+
+def _sources(store: MotionStore, result: SearchResult, segments, frames: int):
+    """(F, 2) store frames and (F, 2) weights of each score frame (its segment's window, then
+    the neighbouring segment's across a cut), and (F,) the segment's own store frame."""
+    f = np.arange(frames)
+    own = np.empty(frames, dtype=np.int64)
+    for first, end, window in segments:
+        own[first:end] = result.match[window] + (f[first:end] - window)
+    other = own.copy()
+    weights = np.zeros((frames, 2))
+    weights[:, 0] = 1.0
+    for (_, cut, left), (_, _, right) in itertools.pairwise(segments):
+        span = np.arange(max(cut - BLEND_FRAMES, 0), min(cut + BLEND_FRAMES, frames))
+        # Across the cut the incoming window's share rises linearly from 0 to 1.
+        rising = (span - (cut - BLEND_FRAMES) + 0.5) / (2 * BLEND_FRAMES)
+        before = span < cut
+        neighbour = np.where(before, right, left)
+        other[span] = _in_piece(store, result.match[neighbour], span - neighbour)
+        weights[span, 1] = np.where(before, rising, 1.0 - rising)
+        weights[span, 0] = 1.0 - weights[span, 1]
+    return np.stack([own, other], axis=1), weights, own
+
+
+def _in_piece(store: MotionStore, anchor: NDArray[np.int64], step: NDArray[np.int64]):
+    """Store frames ``anchor + step``, kept inside the piece of ``anchor`` (a window extended
+    past its ends by a cross-fade stays in its piece)."""
+    piece = store.piece_of(anchor)
+    return np.clip(anchor + step, store.piece_start[piece], store.piece_start[piece + 1] - 1)
+
+
+def _clips(store: MotionStore, result: SearchResult, segments) -> tuple[Clip, ...]:
+    """The segments, consecutive ones from one stretch of a piece joined into one clip."""
+    clips: list[Clip] = []
+    for first, end, window in segments:
+        offset = int(result.match[window]) - window
+        if clips and clips[-1].offset == offset:
+            previous = clips[-1]
+            clips[-1] = Clip(
+                previous.first_frame,
+                end,
+                previous.piece,
+                previous.piece_frame,
+                offset,
+                (*previous.windows, window),
+            )
+            continue
+        piece = int(store.piece_of(np.array([result.match[window]]))[0])
+        start = int(result.match[window]) + first - window - int(store.piece_start[piece])
+        clips.append(Clip(first, end, piece, start, offset, (window,)))
+    return tuple(clips)
 
 
 def _blend(
@@ -199,19 +252,18 @@ def _blend(
     weights: NDArray[np.float64],
     primary: NDArray[np.int64],
 ) -> tuple[NDArray[np.float32], tuple[ManoParams, ManoParams]]:
-    """Each frame's weighted mean of its source frames ((F, K) store frames, (K,) weights);
-    frames whose sources all agree are copied as they are."""
+    """Each frame's weighted mean of its source frames ((F, K) store frames and weights, rows
+    summing to 1); frames with one source are copied as they are."""
     joints = np.asarray(store.joints[primary], dtype=np.float64)
     translation = np.asarray(store.translation[primary], dtype=np.float64)
     rotation = np.asarray(store.rotation[primary], dtype=np.float64)
     pose = np.asarray(store.pose[primary], dtype=np.float64)
-    mixed = np.flatnonzero((sources != primary[:, None]).any(axis=1))
+    mixed = np.flatnonzero(((sources != primary[:, None]) & (weights > 0)).any(axis=1))
     if len(mixed):
-        w = weights / weights.sum()
-        src = sources[mixed]  # (k, K)
-        joints[mixed] = np.einsum("k,fk...->f...", w, np.asarray(store.joints[src], np.float64))
+        w, src = weights[mixed], sources[mixed]  # (k, K)
+        joints[mixed] = np.einsum("fk,fk...->f...", w, np.asarray(store.joints[src], np.float64))
         translation[mixed] = np.einsum(
-            "k,fk...->f...", w, np.asarray(store.translation[src], np.float64)
+            "fk,fk...->f...", w, np.asarray(store.translation[src], np.float64)
         )
         rotation[mixed] = _mean_rotation(np.asarray(store.rotation[src], np.float64), w)
         pose[mixed] = _mean_pose(np.asarray(store.pose[src], np.float64), w)
@@ -229,8 +281,8 @@ def _blend(
 
 
 def _mean_rotation(matrices: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(f, K, ..., 3, 3) rotations, (K,) weights -> (f, ..., 3, 3): the chordal L2 mean."""
-    summed = np.einsum("k,fk...->f...", w, matrices)
+    """(f, K, ..., 3, 3) rotations, (f, K) weights -> (f, ..., 3, 3): the chordal L2 mean."""
+    summed = np.einsum("fk,fk...->f...", w, matrices)
     u, _, vt = np.linalg.svd(summed)
     fix = np.ones(summed.shape[:-1])
     fix[..., -1] = np.sign(np.linalg.det(u @ vt))  # a proper rotation, not a reflection

@@ -36,6 +36,8 @@ Everything is exact: the result equals :func:`search_brute_force` (tested on ran
 from __future__ import annotations
 
 import itertools
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,7 +63,8 @@ WINDOW = 30
 _WORDS = 2  # 88 keys packed in two 64-bit words: keys 0-63 and 64-87
 _UB_OCCURRENCES = 16  # occurrences per nearest distinct frame in the upper-bound round
 _STEPS = 1000  # threshold levels raised between evaluations
-_RUN_CHUNK = 4_000_000  # frame pairs evaluated at once (bounds the temporary arrays)
+_RUN_CHUNK = 1_000_000  # frame pairs evaluated at once (bounds the temporary arrays)
+_THREADS = min(2, os.cpu_count() or 1)  # the target machine has two cores
 _UNUSABLE = 1 << 40  # the mass given to windows across pieces: above any distance, no overflow
 
 
@@ -421,16 +424,30 @@ class _Query:
         lightest = int(np.argmin(self.masses))
         self.best_i[todo[empty]] = lightest
         self.best_d[todo[empty]] = self.masses[lightest]
-        prefixes: dict[int, NDArray[np.int64]] = {}
-        for j in todo[~empty]:
-            d = self.masses + int(q_masses[j])
-            for key, begin, end in _key_runs(self.codes[j : j + WINDOW]):
-                prefix = prefixes.get(key)
-                if prefix is None:
-                    prefix = prefixes[key] = _key_prefix(self.index.codes, key)
+        todo = todo[~empty]
+        runs = {int(j): list(_key_runs(self.codes[j : j + WINDOW])) for j in todo}
+        keys = sorted({key for window in runs.values() for key, _, _ in window})
+        columns = self._map(lambda key: _key_prefix(self.index.codes, key), keys)
+        prefixes = dict(zip(keys, columns, strict=True))
+        masses = np.minimum(self.masses, np.iinfo(np.int32).max // 2).astype(np.int32)
+
+        def scan(j: int) -> tuple[int, int]:
+            d = masses + np.int32(q_masses[j])
+            for key, begin, end in runs[j]:
+                prefix = prefixes[key]
                 d -= 2 * (prefix[end : end + len(d)] - prefix[begin : begin + len(d)])
             i = int(np.argmin(d))
-            self.best_i[j], self.best_d[j] = i, int(d[i])
+            return i, int(d[i])
+
+        for j, (i, d) in zip(todo, self._map(scan, [int(j) for j in todo]), strict=True):
+            self.best_i[j], self.best_d[j] = i, d
+
+    def _map(self, function, items):
+        """``map`` on :data:`_THREADS` threads (numpy releases the GIL in the array work)."""
+        if len(items) < 2 or _THREADS < 2:
+            return list(map(function, items))
+        with ThreadPoolExecutor(_THREADS) as pool:
+            return list(pool.map(function, items))
 
     # -- evaluation ----------------------------------------------------------------------------
 
@@ -444,15 +461,24 @@ class _Query:
         keep = lo <= hi
         if not keep.any():
             return
-        for chunk in _chunks(_merge_runs(delta[keep], lo[keep], hi[keep], windows)):
-            self._evaluate_runs(*chunk)
+        chunks = list(_chunks(_merge_runs(delta[keep], lo[keep], hi[keep], windows)))
+        for j, i, d, count in self._map(self._survivors, chunks):
+            self.candidates += count
+            self._keep(j, i, d)
 
-    def _evaluate_runs(self, delta, lo, hi) -> None:
+    def _survivors(self, chunk) -> tuple[NDArray, NDArray, NDArray, int]:
+        """Window pairs of runs no worse than the current bounds: ``(j, i, d)`` and how many
+        pairs were computed. The bounds only fall, so a bound read while another chunk lowers it
+        keeps at most a few pairs too many, which :meth:`_keep` drops."""
+        delta, lo, hi = chunk
         j, d = self._run_distances(delta, lo, hi)
-        i = j + np.repeat(delta, hi - lo + 1)
-        self.candidates += len(j)
-        ok = (d <= self.best_d[j]) & self.index.window_ok[i]
-        j, i, d = j[ok], i[ok], d[ok]
+        ok = d <= self.best_d[j]
+        i = j[ok] + np.repeat(delta, hi - lo + 1)[ok]
+        usable = self.index.window_ok[i]
+        return j[ok][usable], i[usable], d[ok][usable], len(j)
+
+    def _keep(self, j, i, d) -> None:
+        """Take the best pair per query window where it beats (or ties lower than) the best."""
         if not len(j):
             return
         order = np.lexsort((i, d, j))
@@ -463,20 +489,22 @@ class _Query:
         self.best_d[j[better]] = d[better]
         self.best_i[j[better]] = i[better]
 
-    def _run_distances(self, delta, lo, hi) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    def _run_distances(self, delta, lo, hi) -> tuple[NDArray, NDArray]:
         """Window distances of runs: query windows ``lo..hi`` against dataset windows
-        ``+ delta``; ``(j, d)``, both (sum of run lengths,) int64, runs one after the other."""
-        frames = hi - lo + WINDOW
-        n = _ranges(lo, frames)
-        m = n + np.repeat(delta, frames)
+        ``+ delta``; ``(j, d)``, both (sum of run lengths,), runs one after the other."""
+        frames = (hi - lo + WINDOW).astype(np.int32)
+        n = _ranges(lo.astype(np.int32), frames)
+        m = n + np.repeat(delta.astype(np.int32), frames)
         columns = self.table.shape[1]
-        flat = self.which[n] * columns + self.index.frame_ids[m]
-        prefix = np.zeros(len(flat) + 1, dtype=np.int64)
+        wide = self.table.size >= np.iinfo(np.int32).max
+        flat = self.which[n].astype(np.int64 if wide else np.int32) * columns
+        flat += self.index.frame_ids[m]
+        prefix = np.zeros(len(flat) + 1, dtype=np.int32)
         np.cumsum(self.table.reshape(-1)[flat], out=prefix[1:])
         first = np.cumsum(frames) - frames  # each run's offset in the flat frame pairs
-        counts = hi - lo + 1
+        counts = (hi - lo + 1).astype(np.int32)
         w = _ranges(first, counts)
-        return _ranges(lo, counts), prefix[w + WINDOW] - prefix[w]
+        return _ranges(lo.astype(np.int32), counts), (prefix[w + WINDOW] - prefix[w])
 
     def _window_distances(self, i: NDArray[np.int64], j: NDArray[np.int64]) -> NDArray[np.int64]:
         """(k,) distances of window pairs ``(i, j)``."""
@@ -516,12 +544,12 @@ def _occurrences(index: FrameIndex, vocab_ids: NDArray[np.int64], limit: int | N
     return index.postings[_ranges(starts, lengths)]
 
 
-def _ranges(starts: NDArray[np.int64], lengths: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Concatenated ``arange(s, s + l)`` for each start and length."""
-    lengths = np.asarray(lengths, dtype=np.int64)
-    total = int(lengths.sum())
-    offsets = np.cumsum(lengths) - lengths
-    return np.arange(total, dtype=np.int64) + np.repeat(np.asarray(starts) - offsets, lengths)
+def _ranges(starts: NDArray, lengths: NDArray) -> NDArray:
+    """Concatenated ``arange(s, s + l)`` for each start and length (in the starts' type)."""
+    starts = np.asarray(starts)
+    total = int(lengths.sum(dtype=np.int64))
+    offsets = (np.cumsum(lengths, dtype=np.int64) - lengths).astype(starts.dtype)
+    return np.arange(total, dtype=starts.dtype) + np.repeat(starts - offsets, lengths)
 
 
 def _merge_runs(delta, lo, hi, windows: int):
@@ -570,10 +598,12 @@ def _unpack(codes: NDArray[np.uint64]) -> NDArray[np.bool_]:
     return np.unpackbits(as_bytes, axis=1, bitorder="little")[:, :N_KEYS].astype(bool)
 
 
-def _key_prefix(codes: NDArray[np.uint64], key: int) -> NDArray[np.int64]:
+def _key_prefix(codes: NDArray[np.uint64], key: int) -> NDArray[np.int32]:
     """(T + 1,) frames key ``key`` is down before each frame."""
-    down = (codes[:, key // 64] >> np.uint64(key % 64)) & np.uint64(1)
-    return np.concatenate([[0], np.cumsum(down, dtype=np.int64)])
+    down = ((codes[:, key // 64] >> np.uint64(key % 64)) & np.uint64(1)).astype(np.int32)
+    prefix = np.zeros(len(codes) + 1, dtype=np.int32)
+    np.cumsum(down, out=prefix[1:])
+    return prefix
 
 
 def search_brute_force(

@@ -211,6 +211,7 @@ def build_store(
     dataset: str | os.PathLike[str],
     out: str | os.PathLike[str],
     *,
+    label: str | None = None,
     progress: Progress | None = None,
 ) -> MotionStore:
     """Read a FürElise-layout folder once and write its store to ``out`` (atomically).
@@ -221,6 +222,9 @@ def build_store(
         The dataset folder (``metadata.json`` and piece folders).
     out
         The store folder to create, or a store to replace (any other non-empty folder is refused).
+    label
+        What ``store.json`` names as the source, in place of the dataset's path (a shipped
+        store says what it holds; staleness is checked only where the source is a folder).
     progress
         One report per piece read; cancelling leaves nothing written.
 
@@ -245,6 +249,9 @@ def build_store(
         raise InputError(dataset / METADATA_FILE, "lists no pieces")
     out.parent.mkdir(parents=True, exist_ok=True)
     temporary = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(temporary, 0o777 & ~umask)  # mkdtemp makes it private
     try:
         pieces = _write_arrays(temporary, read_dataset(dataset), len(entries), progress)
         manifest = {
@@ -252,7 +259,7 @@ def build_store(
             "version": VERSION,
             "fps": FPS,
             "frames": pieces[-1].start + pieces[-1].frames,
-            "source": str(dataset),
+            "source": str(dataset) if label is None else label,
             "fingerprint": fingerprint,
             "pieces": [piece.as_json() for piece in pieces],
             "arrays": _describe_arrays(temporary),

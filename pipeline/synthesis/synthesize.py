@@ -203,5 +203,5 @@ def _retrieval_summary(store: MotionStore, found: Retrieval) -> dict:
         "mean_distance": round(float(result.distance.mean()), 3),
         "windows_scanned": int(result.scanned.sum()),
         "search_seconds": round(found.search_s, 4),
-        "clips": [clip.as_json(store) for clip in found.clips],
+        "clips": [clip.as_json(store, result) for clip in found.clips],
     }

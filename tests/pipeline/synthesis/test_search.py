@@ -92,3 +92,26 @@ def test_a_dataset_without_a_whole_window_is_refused():
     index = build_frame_index(pack_roll(roll), np.array([0, 20, 40]))
     with pytest.raises(ValueError, match="no piece of 30 frames"):
         search(index, np.zeros((30, 88), dtype=bool))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 120))
+def test_the_retrieval_segments_cover_every_frame_once(seed, frames):
+    from pipeline.synthesis.retrieval import _segments
+    from pipeline.synthesis.search import SearchResult
+
+    rng = np.random.default_rng(seed)
+    windows = max(frames, WINDOW) - WINDOW + 1
+    result = SearchResult(
+        match=rng.integers(0, 500, windows),
+        distance=rng.integers(0, 5, windows),
+        scanned=np.zeros(windows, dtype=bool),
+        candidates=0,
+    )
+    segments = _segments(result, frames)
+    assert segments[0][0] == 0 and segments[-1][1] == frames
+    for (first, end, window), following in zip(segments, segments[1:] + [None], strict=True):
+        assert first < end
+        assert window <= first < window + WINDOW or window == windows - 1
+        assert end <= window + WINDOW or window == windows - 1
+        assert following is None or following[0] == end

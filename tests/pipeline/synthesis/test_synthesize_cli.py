@@ -71,19 +71,29 @@ def test_each_frame_names_its_source_and_clips_copy_the_store(result, store):
     assert np.all(frame < np.array([p.frames for p in opened.pieces])[piece])
 
 
-def test_the_clips_are_the_exact_matches_of_every_window(result, store):
+def test_each_clip_plays_exact_matches_and_covers_the_score_once(result, store):
     opened = open_store(store)
     clips = json.loads((result / "synthesis.json").read_text())["retrieval"]["clips"]
     frames = len(read_result(result).motion.joints)
     roll = piano_roll(read_midi(result / "score.mid").notes, FPS, max(frames, 30))
-    match, _ = search_brute_force(opened.roll, roll, opened.index.window_ok)
+    match, distance = search_brute_force(opened.roll, roll, opened.index.window_ok)
     ids = [p.piece_id for p in opened.pieces]
-    from_clips = []
-    for clip in clips:
+    extra = read_result(result).references["retrieval"].extra["furelise_studio"]
+    assert clips[0]["score_frames"][0] == 0 and clips[-1]["score_frames"][1] == frames
+    for clip, after in zip(clips, clips[1:] + [None], strict=True):
         first, end = clip["score_frames"]
+        assert after is None or after["score_frames"][0] == end
+        assert all(
+            distance[w] == d for w, d in zip(clip["windows"], clip["distances"], strict=True)
+        )
         start = opened.piece_start[ids.index(clip["piece_id"])] + clip["piece_frame"]
-        from_clips += [start + k for k in range(end - 30 - first + 1)]
-    assert from_clips == match.tolist()
+        for w in clip["windows"]:  # the clip plays each window's exact match where it lies
+            assert match[w] == start + (w - first)
+        piece = ids.index(clip["piece_id"])
+        np.testing.assert_array_equal(extra["source_piece"][first:end], piece)
+        np.testing.assert_array_equal(
+            extra["source_frame"][first:end], clip["piece_frame"] + np.arange(end - first)
+        )
 
 
 def test_a_section_is_cut_and_moved_to_time_zero(store, tmp_path):
