@@ -4,7 +4,8 @@ Run ``python benchmarks/bench_retrieval.py [--store STORE] [--score MIDI] [--hou
 
 The dataset is the binary roll of a motion store (``--store``, e.g. one built from
 ``main.py corpus``) or, without one, the scores the corpus plays (60 minutes of exercises and 120
-Bach chorales from music21, as notes only: the search reads no motion). It is tiled to each size
+Bach chorales from music21, in a fixed random order, as notes only: the search reads no motion).
+It is tiled to each size
 with every copy transposed by another interval (-10..+10 semitones, notes pushed off the keyboard
 dropped), so that no copy repeats another: identical copies would give every window exact twins.
 The query is the first 20 s (1,199 frames, 1,170 windows) of ``--score`` from its first note,
@@ -49,8 +50,10 @@ def base_material(store: str | None) -> tuple[np.ndarray, np.ndarray]:
     from pipeline.synthetic.corpus import bach_chorales, exercise_scores
 
     rolls = []
-    for score in exercise_scores(60.0, seed=1) + bach_chorales(120):
-        notes = score.notes.shifted(1.0 - float(score.notes.onset_s.min()))
+    scores = exercise_scores(60.0, seed=1) + bach_chorales(120)
+    # Pieces in a fixed random order, so that every size mixes exercises and chorales.
+    for k in np.random.default_rng(0).permutation(len(scores)):
+        notes = scores[k].notes.shifted(1.0 - float(scores[k].notes.onset_s.min()))
         rolls.append(piano_roll(notes, FPS, int((notes.end_s + 1.0) * FPS)))
     lengths = [len(r) for r in rolls]
     return np.vstack(rolls), np.concatenate([[0], np.cumsum(lengths)])
