@@ -161,3 +161,17 @@ def test_bad_input_gives_one_line_and_exit_2(store, tmp_path, capsys):
     assert "--seconds" in _one_line_exit_2(capsys, [*late[:-2], "--seconds", "-1"])
     (not_store / "synthesis.json").write_text("{")
     assert "not readable JSON" in _one_line_exit_2(capsys, ["evaluate", str(not_store)])
+
+
+def test_the_shipped_store_serves_without_data(tmp_path, capsys):
+    from pipeline.synthesis.synthesize import DEFAULT_STORE
+
+    store = open_store(DEFAULT_STORE)  # every array hashed: the shipped bytes are intact
+    assert len(store.pieces) == 12 and 8.5 < store.hours * 60 < 9.5
+    assert bool(np.all(store.shape == store.shape[0]))  # one subject: one hand shape
+    score = write_score(tmp_path / "score.mid", seconds=2.0)
+    out = tmp_path / "out"
+    assert main.main(["synthesize", str(score), str(out), "--method", "retrieval"]) == 0
+    manifest = json.loads((out / "synthesis.json").read_text())
+    assert manifest["retrieval"]["store"]["pieces"] == 12
+    assert "wrote" in capsys.readouterr().err
