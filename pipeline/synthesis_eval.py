@@ -1,5 +1,9 @@
 """``main.py evaluate OUT`` on a synthesis result folder: the contract's JSON of kind "synthesis".
 
+Beside the contract's keys, ``quality`` (of the result's motion and of each reference) holds
+the measures of :mod:`pipeline.synthesis.quality`: joint limits, fingertips inside keys not held,
+jerk, hands intersecting.
+
 Key-press figures as for captures (:func:`pipeline.core.metrics.key_press_scores_during_notes`):
 per frame from the first note-on to the last note-off of ``score.mid``, the keys the motion's
 fingertips press against the keys the score holds. For a kinematic result the figures are the
@@ -27,6 +31,7 @@ from pipeline.core.progress import Progress, no_progress
 from pipeline.core.rotations import matrix_to_axis_angle
 from pipeline.data.dataset import FPS, DatasetPiece
 from pipeline.reconstruction.midi_ik import run_ik
+from pipeline.synthesis.quality import motion_quality
 from pipeline.synthesis.result import read_result
 
 __all__ = ["evaluate_synthesis", "is_synthesis_result", "key_press_figures", "report_lines"]
@@ -77,6 +82,7 @@ def evaluate_synthesis(
         references[name] = {
             "f1": key_press_figures(piece.joints, result.notes)["f1"],
             "f1_after_ik": after,
+            "quality": _quality(piece, result.notes),
         }
     progress(1.0, "evaluated")
     return {
@@ -86,7 +92,14 @@ def evaluate_synthesis(
         "source": "fingertips",
         **figures,
         "references": references,
+        "quality": _quality(result.motion, result.notes),
     }
+
+
+def _quality(piece: DatasetPiece, notes: Notes) -> dict[str, Any]:
+    """:func:`pipeline.synthesis.quality.motion_quality` of a motion against the score."""
+    held = piano_roll(notes, FPS, len(piece.joints))
+    return motion_quality(piece.joints, piece.mano, held)
 
 
 def _after_ik(piece: DatasetPiece, notes: Notes, progress: Progress) -> dict[str, float | None]:
@@ -121,4 +134,13 @@ def report_lines(report: dict[str, Any]) -> list[str]:
             f"reference {name}: F1 {show(figures['f1'])}, after MIDI-based IK "
             f"{show(figures['f1_after_ik'])}"
         )
+    quality = report["quality"]
+    jerk = quality["jerk_m_per_s3"]
+    lines.append(
+        f"motion: {quality['joint_limits']['share']:.1%} of hand-frames beyond a joint limit "
+        f"(at most {quality['joint_limits']['max_excess_deg']:.1f} deg), fingertips inside keys "
+        f"not held {quality['tips_in_unheld_keys']:.2%}, jerk "
+        f"{'n/a' if jerk is None else f'{jerk:.0f}'} m/s^3, hands intersecting in "
+        f"{quality['hands_intersect']:.1%} of frames"
+    )
     return lines

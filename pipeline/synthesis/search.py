@@ -455,9 +455,14 @@ class _Query:
         """Distances of the window pairs ``(m - t, n - t)``, ``t <= reach``, of each seed; keep
         improvements (ties: the lower dataset window)."""
         windows = len(self.best_d)
-        delta = seeds_m - seeds_n
-        lo = np.maximum(0, np.maximum(seeds_n - reach, -delta))
-        hi = np.minimum(np.minimum(seeds_n, windows - 1), self.index.windows - 1 - delta)
+        if not len(seeds_m):
+            return
+        # Sort the seeds by diagonal, then score frame, as one key (a sort, not an argsort).
+        low, stride = int((seeds_m - seeds_n).min()), int(seeds_n.max()) + 1
+        key = np.sort((seeds_m - seeds_n - low) * stride + seeds_n)
+        delta, n = key // stride + low, key % stride
+        lo = np.maximum(0, np.maximum(n - reach, -delta))
+        hi = np.minimum(np.minimum(n, windows - 1), self.index.windows - 1 - delta)
         keep = lo <= hi
         if not keep.any():
             return
@@ -553,12 +558,12 @@ def _ranges(starts: NDArray, lengths: NDArray) -> NDArray:
 
 
 def _merge_runs(delta, lo, hi, windows: int):
-    """Union of the intervals ``[lo, hi]`` of query windows per diagonal: (delta, lo, hi) runs."""
+    """Union of the intervals ``[lo, hi]`` of query windows per diagonal: (delta, lo, hi) runs.
+
+    The intervals come sorted by diagonal, then by ``lo``."""
     stride = windows + 2  # keeps diagonals apart on one line
     base = (delta - delta.min()) * stride
-    a = base + lo
-    order = np.argsort(a, kind="stable")
-    a, b, delta = a[order], (base + hi)[order], delta[order]
+    a, b = base + lo, base + hi
     reach = np.maximum.accumulate(b)
     new = np.concatenate([[True], a[1:] > reach[:-1] + 1])
     starts = np.flatnonzero(new)

@@ -127,6 +127,13 @@ def test_evaluate_reports_the_contracts_json_and_ik_helps(store, tmp_path, capsy
     figures = report["references"]["retrieval"]
     assert figures["f1"] == report["f1"]
     assert figures["f1_after_ik"] >= figures["f1"]
+    assert figures["quality"] == report["quality"]  # the result's motion is the reference
+    assert set(report["quality"]) == {
+        "joint_limits",
+        "tips_in_unheld_keys",
+        "jerk_m_per_s3",
+        "hands_intersect",
+    }
 
 
 def _one_line_exit_2(capsys, argv):
