@@ -119,6 +119,13 @@ class CorpusSolver:
         See ``retry``. 0.99, the median the repertoire asks for: 120 iterations leave some
         windows unconverged (a fingertip a millimetre short of its key's press depth), and
         those are the windows whose F1 falls below it.
+    fallback
+        Settings for a window still below ``retry_below_f1`` after the retry: solved afresh
+        with the wrist's position in units of 5 cm instead of metres (see
+        :func:`~pipeline.synthetic.pianist.pose_solver.solve_poses`), which settles fingers
+        on neighbouring black and white keys that the solve in metres leaves beside their
+        keys (close block chords at hand 0.9); the best of the solves is kept. ``None``:
+        never.
     window_s, overlap_s
         Length of the windows and of their overlaps, seconds.
     """
@@ -126,6 +133,9 @@ class CorpusSolver:
     first: SolverWeights = field(default_factory=lambda: SolverWeights(iterations=120))
     retry: SolverWeights | None = field(default_factory=lambda: SolverWeights(iterations=180))
     retry_below_f1: float = 0.99
+    fallback: SolverWeights | None = field(
+        default_factory=lambda: SolverWeights(iterations=300, translation_unit_m=0.05)
+    )
     window_s: float = 12.0
     overlap_s: float = 1.5
 
@@ -139,7 +149,8 @@ class CorpusSolver:
 
 CORPUS_SOLVER = CorpusSolver()
 """The corpus's default: windows of 12 s, 120 iterations, 180 more where a window's key-press F1
-is below 0.99 (``docs/corpus.md`` and ``docs/synthetic.md`` have the figures)."""
+is below 0.99, and a fresh solve in other units where it still is (``docs/synthetic.md`` has the
+figures)."""
 
 FRAME_MARGIN_S = 0.004
 """Every onset and offset is kept this far from the frame times (see :func:`_clear_of_frames`)."""
@@ -624,13 +635,16 @@ class _Solved:
 
 
 def _solve_window(window: _Window, solver: CorpusSolver, device: str = "cpu") -> _Solved:
-    """Solve a window; go on solving it with ``solver.retry`` if its key presses are off."""
+    """Solve a window; go on solving it with ``solver.retry`` if its key presses are off, and
+    solve it afresh with ``solver.fallback`` if they still are; keep the best."""
     first = _solve_once(window, solver.first, device)
     if solver.retry is None or first.f1 is None or first.f1 >= solver.retry_below_f1:
         return first
     # From the first solve's poses: a fresh start would redo its iterations.
-    second = _solve_once(window, solver.retry, device, initial=first.dofs)
-    best = second if (second.f1 or 0.0) >= first.f1 else first
+    tries = [first, _solve_once(window, solver.retry, device, initial=first.dofs)]
+    if solver.fallback is not None and (tries[1].f1 or 0.0) < solver.retry_below_f1:
+        tries.append(_solve_once(window, solver.fallback, device))
+    best = max(reversed(tries), key=lambda t: t.f1 or 0.0)
     return _Solved(best.dofs, best.f1, retried=True)
 
 

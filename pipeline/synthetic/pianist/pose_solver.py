@@ -74,7 +74,7 @@ class SolverWeights:
     key_depth_margin: float = 0.0005
     key_depth_reach_mm: float = 1.0
     # The wrist position's unit in the optimiser's variables (see solve_poses).
-    translation_unit_m: float = 0.05
+    translation_unit_m: float = 1.0
     iterations: int = 300
 
 
@@ -160,9 +160,10 @@ def solve_poses(
     lo, hi = dof_limits(torch.float64, device)
     relaxed = relaxed_dofs().to(device)
     # The optimiser's variables: angles in radians, the wrist's position in units of
-    # ``translation_unit_m``, so that a unit step of either moves a fingertip about as far
-    # (a joint's lever is a few centimetres): in metres the position's curvature is hundreds
-    # of times the angles', and L-BFGS spends its iterations on that imbalance.
+    # ``translation_unit_m``. In metres its curvature is hundreds of times the angles' (a
+    # joint's lever is a few centimetres), which L-BFGS corrects only slowly; in units of a few
+    # centimetres the fingers settle sooner, the wrist's long moves later. Neither converges
+    # first on every passage, so the corpus tries the other where one falls short.
     unit = torch.ones(NUM_DOFS, dtype=torch.float64, device=device)
     unit[:3] = solver.translation_unit_m
     scaled = (dofs / unit).requires_grad_(True)
