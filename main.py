@@ -197,6 +197,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="one JSON object on stdout (without: a table for people)",
     )
+    evaluate.add_argument(
+        "--pianist",
+        action="store_true",
+        help="synthesis results: also the distance to the virtual pianist's motion of the score "
+        "(it plays the score first, as the corpus mode does)",
+    )
     evaluate.set_defaults(handler=_evaluate)
     return parser
 
@@ -447,7 +453,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         from pipeline.synthesis_eval import report_lines as synthesis_lines
 
         progress = Progress(_StderrProgress("evaluate", step=0.25))
-        report = evaluate_synthesis(args.session, progress=progress)
+        report = evaluate_synthesis(args.session, pianist=args.pianist, progress=progress)
         print(json.dumps(report, indent=2) if args.json else "\n".join(synthesis_lines(report)))
         return EXIT_OK
     from pipeline.reconstruction.evaluation import evaluate_session, report_lines

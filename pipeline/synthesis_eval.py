@@ -25,10 +25,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys
+from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys, mpjpe_mm
 from pipeline.core.midi import Notes, piano_roll
 from pipeline.core.progress import Progress, no_progress
 from pipeline.core.rotations import matrix_to_axis_angle
+from pipeline.core.skeleton import FINGERTIPS
 from pipeline.data.dataset import FPS, DatasetPiece
 from pipeline.reconstruction.midi_ik import run_ik
 from pipeline.synthesis.quality import motion_quality
@@ -53,7 +54,11 @@ def key_press_figures(joints: np.ndarray, notes: Notes) -> dict[str, float | Non
 
 
 def evaluate_synthesis(
-    folder: str | os.PathLike[str], *, ik: bool = True, progress: Progress | None = None
+    folder: str | os.PathLike[str],
+    *,
+    ik: bool = True,
+    pianist: bool = False,
+    progress: Progress | None = None,
 ) -> dict[str, Any]:
     """The contract's ``evaluate --json`` object for a synthesis result folder.
 
@@ -63,6 +68,10 @@ def evaluate_synthesis(
         The result folder.
     ik
         Also run the MIDI-based IK on each reference (``f1_after_ik``; ``None`` without).
+    pianist
+        Also perform the score with the virtual pianist and give each motion's distance to it
+        (``pianist``: MPJPE of the fingertips and wrists, mm); about as long as the corpus
+        mode takes for the score.
     progress
         Reports (one part per reference).
 
@@ -84,6 +93,10 @@ def evaluate_synthesis(
             "f1_after_ik": after,
             "quality": _quality(piece, result.notes),
         }
+    extra = {}
+    if pianist:
+        progress(0.9, "the virtual pianist plays the score")
+        extra["pianist"] = _pianist_distances(result)
     progress(1.0, "evaluated")
     return {
         "kind": "synthesis",
@@ -93,7 +106,46 @@ def evaluate_synthesis(
         **figures,
         "references": references,
         "quality": _quality(result.motion, result.notes),
+        **extra,
     }
+
+
+#: The joints whose distance to the virtual pianist's is measured: the wrist and fingertips.
+_TIPS_AND_WRIST = (0, *FINGERTIPS)
+
+
+def _pianist_distances(result) -> dict[str, Any]:
+    """MPJPE (mm) of the fingertips and wrists of the result and each reference against the
+    virtual pianist's performance of ``score.mid``, on the score's clock."""
+    from pipeline.synthetic.corpus import LEAD_IN_S, perform_score, score_from_midi
+
+    score = score_from_midi(result.folder / str(result.manifest.get("score", "score.mid")))
+    played = perform_score(score)
+    # The pianist plays the first note at LEAD_IN_S: score time t is its t + shift.
+    shift = LEAD_IN_S - float(score.notes.onset_s.min())
+    truth = _resample(played.joints, np.arange(len(result.motion.joints)) / FPS + shift)
+    pick = list(_TIPS_AND_WRIST)
+
+    def distance(joints: np.ndarray) -> float | None:
+        return mpjpe_mm(np.asarray(joints)[:, :, pick], truth[:, :, pick])
+
+    return {
+        "mpjpe_mm": distance(result.motion.joints),
+        "references": {name: distance(p.joints) for name, p in result.references.items()},
+        "pianist_f1": played.f1,
+    }
+
+
+def _resample(joints: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(F', 2, 21, 3) joints at 59.94 fps, linearly interpolated at ``times`` (NaN outside)."""
+    position = times * FPS
+    below = np.floor(position).astype(np.int64)
+    inside = (below >= 0) & (below + 1 < len(joints))
+    below = np.clip(below, 0, len(joints) - 2)
+    weight = (position - below)[:, None, None, None]
+    out = joints[below] * (1 - weight) + joints[below + 1] * weight
+    out[~inside] = np.nan
+    return out
 
 
 def _quality(piece: DatasetPiece, notes: Notes) -> dict[str, Any]:
@@ -143,4 +195,14 @@ def report_lines(report: dict[str, Any]) -> list[str]:
         f"{'n/a' if jerk is None else f'{jerk:.0f}'} m/s^3, hands intersecting in "
         f"{quality['hands_intersect']:.1%} of frames"
     )
+    if "pianist" in report:
+        distances = report["pianist"]
+        lines.append(
+            f"distance to the virtual pianist (fingertips and wrists): "
+            f"{show_mm(distances['mpjpe_mm'])} (its own F1 {show(distances['pianist_f1'])})"
+        )
     return lines
+
+
+def show_mm(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.1f} mm"

@@ -40,7 +40,7 @@ PIPELINE_LAYERS = {
     "synthetic": {"core", "data", "reconstruction", "synthetic", "process", "stages"},
     "process": {"core", "data", "reconstruction", "synthesis", "stages"},
     "stages": {"core", "data", "reconstruction", "synthesis"},
-    "synthesis_eval": {"core", "data", "reconstruction", "synthesis"},
+    "synthesis_eval": {"core", "data", "reconstruction", "synthesis", "synthetic"},
 }
 #: Physics and learning libraries, allowed only inside pipeline/synthesis/.
 SYNTHESIS_ONLY = {"mujoco", "mujoco_mjx", "dm_control", "gymnasium", "gym", "stable_baselines3"}

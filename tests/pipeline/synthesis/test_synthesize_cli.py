@@ -182,3 +182,17 @@ def test_the_shipped_store_serves_without_data(tmp_path, capsys):
     manifest = json.loads((out / "synthesis.json").read_text())
     assert manifest["retrieval"]["store"]["pieces"] == 12
     assert "wrote" in capsys.readouterr().err
+
+
+def test_the_distance_to_the_virtual_pianist(store, tmp_path):
+    from pipeline.synthesis_eval import _resample, evaluate_synthesis
+
+    score = write_score(tmp_path / "score.mid", seed=8, seconds=1.0)
+    synthesize(score, tmp_path / "out", store=open_store(store))
+    report = evaluate_synthesis(tmp_path / "out", ik=False, pianist=True)
+    distances = report["pianist"]
+    assert distances["mpjpe_mm"] == distances["references"]["retrieval"] > 0
+    assert 0.9 <= distances["pianist_f1"] <= 1.0
+    joints = np.arange(4, dtype=float)[:, None, None, None] * np.ones((4, 2, 21, 3))
+    halves = _resample(joints, np.array([0.5, 2.25, 3.5]) / FPS)
+    assert halves[0, 0, 0, 0] == 0.5 and halves[1, 1, 20, 2] == 2.25 and np.isnan(halves[2]).all()
