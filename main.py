@@ -422,7 +422,8 @@ def _synthesize(args: argparse.Namespace) -> int:
         note(warning)
     found = report.retrieval
     note(
-        f"wrote {report.folder}: {report.frames} frames from {len(found.clips)} clips of "
+        f"wrote {report.folder}: {report.frames} frames from {len(found.clips)} "
+        f"clip{'s' * (len(found.clips) != 1)} of "
         f"{store.hours * 60:.1f} min of motion (mean window distance "
         f"{float(found.result.distance.mean()):.1f}; search {found.search_s:.2f} s)"
     )

@@ -50,6 +50,7 @@ __all__ = [
     "VERSION",
     "Reference",
     "SynthesisResult",
+    "check_target",
     "read_result",
     "reference_path",
     "write_result",
@@ -105,7 +106,7 @@ def write_result(
         More keys of ``synthesis.json`` (``start_s``, ``seconds``, ``seed``, ``steps``, ...).
     """
     out = Path(out)
-    _check_target(out)
+    check_target(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     temporary = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     umask = os.umask(0)
@@ -133,7 +134,9 @@ def write_result(
     return out
 
 
-def _check_target(out: Path) -> None:
+def check_target(out: str | os.PathLike[str]) -> None:
+    """Refuse (:class:`InputError`) an ``out`` that is a file or a folder holding other files."""
+    out = Path(out)
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / RESULT_FILE).is_file():

@@ -5,18 +5,18 @@
    with silence).
 2. Each window gets its exact nearest dataset window, eq. 4 (:func:`.search.search`): least
    squared L2 distance, ties to the lowest store index, never a window across two pieces.
-3. **Clips.** Consecutive score windows whose matches are consecutive dataset windows (the same
-   offset between score frame and store frame) form one clip: a stretch of one dataset piece,
-   played as it was captured. Overlapping windows of one clip agree on every frame they share,
-   so merging them is exact.
-4. **Cuts and blends.** Frame ``f`` of the score belongs to the window centred on it
-   (``j = f - 15``, clamped to the first and last window), so a cut between two clips lies in
-   the middle of the frames their windows share. Each frame is the weighted mean of what the
-   windows centred within :data:`BLEND_FRAMES` of it give it, weights a triangle (``h + 1 -
-   |u|`` at ``u`` frames off): inside a clip every such window gives the same source frame and
-   the motion is the dataset's own; at a cut the two clips cross-fade over ``2 h + 1`` frames
-   (about 0.15 s). Joints and translations are averaged; rotations (wrist and the 15 finger
-   joints) are averaged as matrices and projected back onto rotations (chordal mean).
+3. **Segments.** The score's frames are cut into stretches, each played by one window's match:
+   at a cut at frame ``f``, of the windows starting at most 14 frames before ``f`` (so that at
+   least 16 of their frames lie ahead), the one at least distance (the latest on ties, which
+   reaches farthest) plays to its last frame, where the next cut falls; the last window plays
+   to the end. Segments on one stretch of one piece (the same offset between score and store
+   frames) join into one :class:`Clip`.
+4. **Blends.** At each cut the two clips cross-fade over ``2 h`` frames (``h`` =
+   :data:`BLEND_FRAMES`, 0.13 s in all), the incoming share rising linearly; each window is
+   extended up to ``h`` frames past its ends for it, never out of its piece. Joints and
+   translations are averaged; rotations (wrist and the 15 finger joints) are averaged as
+   matrices and projected back onto rotations (chordal mean). Away from cuts every frame is the
+   store's own, copied.
 5. **Windows with no notes** match the lightest dataset window, the first one without a key
    down (a piece's lead-in, where the hands come to the keys): rests longer than half a second
    show that stretch, faded in and out like any clip.
@@ -25,9 +25,8 @@
    parameters with this shape reproduce them only approximately; stores of one subject (the
    default one) have one shape.
 
-Per frame the result names its source: the store piece and frame of the window it belongs to
-(``source_piece``, ``source_frame``) and the share of the blend weight that source had (1 away
-from cuts).
+Per frame the result names its source: the store piece and frame of its segment's window
+(``source_piece``, ``source_frame``) and that source's share of the frame (1 away from cuts).
 """
 
 from __future__ import annotations
@@ -51,7 +50,7 @@ from pipeline.synthesis.store import MotionStore
 __all__ = ["BLEND_FRAMES", "Clip", "Retrieval", "retrieve"]
 
 BLEND_FRAMES = 4
-"""Half-width ``h`` of the cross-fade at a cut between clips, in frames."""
+"""Half-width ``h`` of the cross-fade at a cut between clips, in frames (it lasts ``2 h``)."""
 
 _CENTRE = WINDOW // 2
 

@@ -25,7 +25,7 @@ import numpy as np
 from pipeline.core.errors import InputError
 from pipeline.core.progress import Progress, no_progress
 from pipeline.data.dataset import METADATA_FILE
-from pipeline.synthesis.result import Reference, frames_for, write_result
+from pipeline.synthesis.result import Reference, check_target, frames_for, write_result
 from pipeline.synthesis.retrieval import BLEND_FRAMES, Retrieval, retrieve
 from pipeline.synthesis.score import Section, score_section
 from pipeline.synthesis.search import WINDOW
@@ -137,6 +137,7 @@ def synthesize(
     progress = progress or no_progress()
     if method not in METHODS:
         raise InputError(None, f"unknown method {method!r} (this program has {', '.join(METHODS)})")
+    check_target(out)  # before the work, not after it
     began = time.perf_counter()
     section = score_section(score, start_s=start_s, seconds=seconds)
     frames = frames_for(section.seconds)
