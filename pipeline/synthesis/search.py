@@ -24,11 +24,17 @@ Brute force over T dataset windows and N query windows costs ``T * N * 30 * 88``
 Thresholds are chosen greedily: each window not yet covered raises the threshold of its frame
 whose next level adds the fewest seeds. A frame's threshold stays below its own key count, so
 that an empty dataset frame (``H`` = the query frame's key count) is never a seed: silence would
-seed almost every window. What this cannot cover (a window whose best match is no better than
-silence, or whose seeds would cost more than a direct scan) is scanned directly over all
-dataset windows with per-key prefix sums of the roll; an empty query window takes the lightest
-dataset window. The upper bounds come from a first, capped round of seeds (each query frame's
-nearest distinct frames, a few occurrences each) and from the lightest dataset window.
+seed almost every window. A window whose best so far is the first usable dataset window needs
+one level less (no window can win a tie against it). A frame pair's distance is one lookup in a
+table of the distinct query frames against the distinct dataset frames.
+
+The upper bounds come from the lightest dataset window, from a first round of seeds (each query
+frame's nearest distinct frames, :data:`_UB_OCCURRENCES` occurrences each) and from each
+window's best diagonal tried on the 30 windows either side. After the seeded round the bounds are
+exact where covered; what the seeds could not cover within ``max_seed_share`` (a window whose
+best match is hardly better than silence) is scanned over every dataset window with per-key
+prefix sums of the roll, and an empty query window takes the lightest dataset window. Seeded runs
+and scans are spread over two threads (numpy releases the GIL in their array work).
 
 Everything is exact: the result equals :func:`search_brute_force` (tested on random rolls).
 """
@@ -62,7 +68,7 @@ WINDOW = 30
 
 _WORDS = 2  # 88 keys packed in two 64-bit words: keys 0-63 and 64-87
 _UB_OCCURRENCES = 16  # occurrences per nearest distinct frame in the upper-bound round
-_STEPS = 1000  # threshold levels raised between evaluations
+_STEPS = 1000  # levels raised before the seeds are evaluated: in effect, until covered
 _RUN_CHUNK = 1_000_000  # frame pairs evaluated at once (bounds the temporary arrays)
 _THREADS = min(2, os.cpu_count() or 1)  # the target machine has two cores
 _UNUSABLE = 1 << 40  # the mass given to windows across pieces: above any distance, no overflow
