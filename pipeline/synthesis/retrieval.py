@@ -7,10 +7,11 @@
    squared L2 distance, ties to the lowest store index, never a window across two pieces.
 3. **Segments.** The score's frames are cut into stretches, each played by one window's match:
    at a cut at frame ``f``, of the windows starting at most 14 frames before ``f`` (so that at
-   least 16 of their frames lie ahead), the one at least distance (the latest on ties, which
-   reaches farthest) plays to its last frame, where the next cut falls; the last window plays
-   to the end. Segments on one stretch of one piece (the same offset between score and store
-   frames) join into one :class:`Clip`.
+   least 16 of their frames lie ahead), the one whose match differs least from the score over
+   the frames it would play (keys per frame; the latest on ties, which reaches farthest) plays
+   to its last frame, where the next cut falls; the last window plays to the end. Segments on
+   one stretch of one piece (the same offset between score and store frames) join into one
+   :class:`Clip`.
 4. **Blends.** At each cut the two clips cross-fade over ``2 h`` frames (``h`` =
    :data:`BLEND_FRAMES`, 0.13 s in all), the incoming share rising linearly; each window is
    extended up to ``h`` frames past its ends for it, never out of its piece. Joints and
@@ -157,7 +158,7 @@ def retrieve(
     result = search(store.index, roll)
     searched = time.perf_counter()
     progress(0.8, "merging the retrieved windows")
-    segments = _segments(result, frames)
+    segments = _segments(store, result, roll, frames)
     sources, weights, primary = _sources(store, result, segments, frames)
     share = weights[:, 0].astype(np.float32)
     joints, mano = _blend(store, sources, weights, primary)
@@ -176,10 +177,13 @@ def retrieve(
     )
 
 
-def _segments(result: SearchResult, frames: int) -> list[tuple[int, int, int]]:
+def _segments(
+    store: MotionStore, result: SearchResult, roll: NDArray[np.bool_], frames: int
+) -> list[tuple[int, int, int]]:
     """Cut the score's frames into ``(first, end, window)`` stretches, each played by one
     retrieved window: at a cut at frame ``f``, of the windows starting at most 14 frames before
-    ``f`` (so that at least 16 of their frames lie ahead), the one at least distance (the latest
+    ``f`` (so that at least 16 of their frames lie ahead), the one whose match differs least
+    from the score's ``roll`` (F', 88) over the frames it would play (keys per frame; the latest
     on ties, which reaches farthest), kept to its last frame."""
     last = len(result.match) - 1
     segments = []
@@ -187,11 +191,23 @@ def _segments(result: SearchResult, frames: int) -> list[tuple[int, int, int]]:
     while first < frames:
         lo, hi = max(0, first - (_CENTRE - 1)), min(first, last)
         # Past the last window's centre the last window plays to the end.
-        window = last if lo > hi else hi - int(np.argmin(result.distance[lo : hi + 1][::-1]))
+        window = last if lo > hi else _best_to_play(store, result, roll, first, lo, hi, frames)
         end = frames if window == last else min(window + WINDOW, frames)
         segments.append((first, end, window))
         first = end
     return segments
+
+
+def _best_to_play(store, result, roll, first: int, lo: int, hi: int, frames: int) -> int:
+    """Of windows ``lo..hi``, the one whose match best plays frames ``first..`` (its end)."""
+    best, choice = np.inf, hi
+    for window in range(hi, lo - 1, -1):
+        played = np.arange(first, min(window + WINDOW, frames))
+        source = result.match[window] + (played - window)
+        cost = np.count_nonzero(store.roll[source] != roll[played]) / len(played)
+        if cost < best:
+            best, choice = cost, window
+    return choice
 
 
 def _sources(store: MotionStore, result: SearchResult, segments, frames: int):

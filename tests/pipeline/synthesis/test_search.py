@@ -97,6 +97,8 @@ def test_a_dataset_without_a_whole_window_is_refused():
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 120))
 def test_the_retrieval_segments_cover_every_frame_once(seed, frames):
+    from types import SimpleNamespace
+
     from pipeline.synthesis.retrieval import _segments
     from pipeline.synthesis.search import SearchResult
 
@@ -108,7 +110,9 @@ def test_the_retrieval_segments_cover_every_frame_once(seed, frames):
         scanned=np.zeros(windows, dtype=bool),
         candidates=0,
     )
-    segments = _segments(result, frames)
+    store = SimpleNamespace(roll=rng.random((600, 88)) < 0.05)
+    roll = rng.random((max(frames, WINDOW), 88)) < 0.05
+    segments = _segments(store, result, roll, frames)
     assert segments[0][0] == 0 and segments[-1][1] == frames
     for (first, end, window), following in zip(segments, segments[1:] + [None], strict=True):
         assert first < end
