@@ -196,3 +196,13 @@ def test_the_distance_to_the_virtual_pianist(store, tmp_path):
     joints = np.arange(4, dtype=float)[:, None, None, None] * np.ones((4, 2, 21, 3))
     halves = _resample(joints, np.array([0.5, 2.25, 3.5]) / FPS)
     assert halves[0, 0, 0, 0] == 0.5 and halves[1, 1, 20, 2] == 2.25 and np.isnan(halves[2]).all()
+
+
+def test_a_store_of_another_dataset_version_gives_one_line(tmp_path, capsys):
+    dataset = write_tiny_dataset(tmp_path / "data", pieces=1, seconds=2.0)
+    build_store(dataset, tmp_path / "store")
+    write_tiny_dataset(tmp_path / "data", pieces=1, seconds=2.0, seed=4)  # a new version
+    score = str(write_score(tmp_path / "score.mid", seconds=1.0))
+    argv = ["synthesize", score, str(tmp_path / "out"), "--method", "retrieval"]
+    assert "stale" in _one_line_exit_2(capsys, [*argv, "--data", str(tmp_path / "store")])
+    assert not (tmp_path / "out").exists()
