@@ -26,6 +26,7 @@ def run_application(session_path: str | None, *, screenshot: str | None = None) 
     from app.main_window import APP_NAME, MainWindow
 
     application = QApplication.instance() or QApplication(sys.argv[:1])
+    _drop_known_qt_noise()
     application.setApplicationName(APP_NAME)
     application.setOrganizationName("FurElise")
     window = MainWindow(capture, offer_recovery=screenshot is None)
@@ -35,8 +36,26 @@ def run_application(session_path: str | None, *, screenshot: str | None = None) 
     return application.exec()
 
 
-def when_loaded(window, action, timeout_ms: int = 10_000) -> None:
-    """Call ``action`` once every camera view shows its frame (or after ``timeout_ms``)."""
+#: Qt warnings that say nothing to a user. The 3D view's OpenGL widget lives in a native child
+#: window (see widgets.view3d.Scene3D); Qt paints it once or twice before that window is first
+#: shown and its framebuffer made, and warns each time; the first real paint draws it.
+_KNOWN_QT_NOISE = ("QOpenGLWidget: No fbo, cannot render",)
+
+
+def _drop_known_qt_noise() -> None:
+    """Pass every Qt message on to stderr as Qt would, except :data:`_KNOWN_QT_NOISE`."""
+    from PySide6.QtCore import qFormatLogMessage, qInstallMessageHandler
+
+    def handler(mode, context, message: str) -> None:
+        if message not in _KNOWN_QT_NOISE:
+            print(qFormatLogMessage(mode, context, message), file=sys.stderr)
+
+    qInstallMessageHandler(handler)
+
+
+def when_loaded(window, action, timeout_ms: int = 120_000) -> None:
+    """Call ``action`` once every view shows its data at the frame (or after ``timeout_ms``,
+    saying so: a long session on a slow machine)."""
     from PySide6.QtCore import QElapsedTimer, QTimer
 
     clock = QElapsedTimer()
@@ -44,8 +63,11 @@ def when_loaded(window, action, timeout_ms: int = 10_000) -> None:
     timer = QTimer(window, interval=50)
 
     def check() -> None:
-        if window.is_loaded() or clock.elapsed() > timeout_ms:
+        loaded = window.is_loaded()
+        if loaded or clock.elapsed() > timeout_ms:
             timer.stop()
+            if not loaded:
+                print(f"not everything was shown after {timeout_ms / 1000:.0f} s", file=sys.stderr)
             action()
 
     timer.timeout.connect(check)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import functools
 import os
 from collections import OrderedDict
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -18,11 +20,11 @@ from numpy.typing import NDArray
 
 from pipeline.core.hand_model import HandModel
 from pipeline.core.skeleton import FINGERTIPS, SIDES
+from pipeline.data.fit_results import read_mesh_parameters
 
 #: Frames posed together, and how many such chunks are kept (about 7 MB).
 CHUNK_FRAMES = 32
 CACHED_CHUNKS = 8
-PARAMETER_KEYS = ("global_orient", "pose", "transl", "betas", "fitted")
 
 
 class FittedHandMeshes:
@@ -55,11 +57,12 @@ class FittedHandMeshes:
     @classmethod
     def from_result(cls, path: str | os.PathLike[str]) -> FittedHandMeshes:
         """From a fit or IK result file; ``KeyError``/``ValueError``/``OSError`` if unusable."""
-        return cls.from_arrays(read_parameters(path))
+        return cls.from_arrays(read_mesh_parameters(path))
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, NDArray]) -> FittedHandMeshes:
-        """From the arrays :func:`read_parameters` gives; ``ValueError`` if their shapes are off."""
+        """From the arrays :func:`~pipeline.data.fit_results.read_mesh_parameters` gives;
+        ``ValueError`` if their shapes are off."""
         frames = len(arrays["pose"])
         expected = {"global_orient": (frames, 2, 3), "pose": (frames, 2, 45),
                     "transl": (frames, 2, 3), "betas": (2, 10), "fitted": (frames, 2)}  # fmt: skip
@@ -77,7 +80,7 @@ class FittedHandMeshes:
         skinning) tell whether the mesh wears ``joints``.
         """
         worst = 0.0
-        with torch.no_grad():
+        with torch.no_grad(), _one_thread():
             for hand, model in enumerate(self._models):
                 fitted = np.flatnonzero(self._fitted[:, hand])
                 if not len(fitted):
@@ -114,7 +117,7 @@ class FittedHandMeshes:
         frames = slice(chunk * CHUNK_FRAMES, min((chunk + 1) * CHUNK_FRAMES, len(self)))
         count = frames.stop - frames.start
         verts = np.full((count, *self.shape[1:]), np.nan, dtype=np.float32)
-        with torch.no_grad():
+        with torch.no_grad(), _one_thread():
             for hand, model in enumerate(self._models):
                 fitted = np.flatnonzero(self._fitted[frames, hand])
                 if not len(fitted):
@@ -131,18 +134,28 @@ class FittedHandMeshes:
         return verts
 
 
-def read_parameters(path: str | os.PathLike[str]) -> dict[str, NDArray]:
-    """The hand model's parameters of a fit or IK result file (:data:`PARAMETER_KEYS`);
-    ``KeyError``/``ValueError``/``OSError`` if unusable."""
-    with np.load(path, allow_pickle=False) as data:
-        return {key: np.asarray(data[key]) for key in PARAMETER_KEYS}
+@contextmanager
+def _one_thread() -> Iterator[None]:
+    """Pose on one thread: these batches are small, and on the GUI thread of a busy two-core
+    machine torch's thread pool made a 32-frame chunk take 230 ms instead of 6-14 ms."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 @functools.cache
+def built_in_model(side: str) -> HandModel:
+    """The built-in hand model of ``side``, made once per process (about 50 ms): posing only
+    reads it. A caller that must not block for long makes each side apart first."""
+    with _one_thread():
+        return HandModel(side)
+
+
 def _built_in_models() -> tuple[HandModel, HandModel]:
-    """The built-in hand model of each side, made once (about 50 ms each): posing only reads
-    them."""
-    return tuple(HandModel(side) for side in SIDES)
+    return tuple(built_in_model(side) for side in SIDES)
 
 
 def _finite(*arrays: NDArray) -> NDArray[np.bool_]:

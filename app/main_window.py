@@ -36,11 +36,14 @@ from PySide6.QtWidgets import (
 
 from app import dialogs, pipeline_actions
 from app.document import SessionDocument, recovery_available
+from app.hand_meshes import built_in_model
 from app.jobs import JobRunner, JobStatus
 from app.overlays import overlay_for, video_frame_of
 from app.pipeline_actions import ActionResult, stage_actions
 from app.session_data import SessionData
+from app.spaced import run_spaced
 from pipeline.core.errors import InputError
+from pipeline.core.skeleton import SIDES
 from pipeline.data.capture import Capture
 from pipeline.stages import Freshness
 from widgets.camera_view import CameraGrid
@@ -59,6 +62,16 @@ AUTOSAVE_INTERVAL_MS = 30_000
 FINGERING_DELAY_MS = 200
 MAX_RECENT = 8
 STATUS_MARKS = {Freshness.FRESH: "✓", Freshness.STALE: "stale", Freshness.MISSING: "–"}
+
+
+def built_in_models_step(side: str) -> Callable[[], object]:
+    return lambda: built_in_model(side)
+
+
+def _pose_first(meshes, frame: int) -> None:
+    """Pose the meshes of ``frame`` ahead of drawing it (the costliest part of showing them)."""
+    if meshes is not None and 0 <= frame < len(meshes):
+        meshes[frame]
 
 
 class MainWindow(QMainWindow):
@@ -91,6 +104,7 @@ class MainWindow(QMainWindow):
         self.frame_source: FrameSource | None = None
         self.jobs = JobRunner(self)
         self.playback = Playback(parent=self)
+        self._showing = 0  # motion updates in steps still under way (see _motion_changed)
         self._build_views()
         self._build_docks()
         self._build_actions()
@@ -620,7 +634,7 @@ class MainWindow(QMainWindow):
         frames have arrived)."""
         if self.document is None:
             return True
-        return self.data.loaded and self.camera_grid.is_frame_shown()
+        return self.loaded and self.camera_grid.is_frame_shown()
 
     def _data_loaded(self, loaded: bool) -> None:
         """The session's arrays arrived (or a read started): frame counts and overlays follow."""
@@ -646,6 +660,12 @@ class MainWindow(QMainWindow):
                 self._scene_timer.start()
         self.fingering_view.set_current_time(t)
 
+    def _render_scene_soon(self) -> None:
+        """Draw the 3D view in a moment, once for every request made until then."""
+        self._scene_frame = self.playback.frame
+        if not self._scene_timer.isActive():
+            self._scene_timer.start()
+
     def _render_scene(self) -> None:
         if self.data is not None and self.data.motion is not None:
             self.scene3d.set_frame(self._scene_frame)
@@ -670,66 +690,97 @@ class MainWindow(QMainWindow):
         self._fingering_timer.start()
 
     def _triangulation_changed(self, frames) -> None:
+        """Show a new triangulation (``frames`` ``None``) in steps a few milliseconds apart, or
+        the edit of some frames at once."""
         if self.document is None or self.data is None:
             return  # a read that ended after its session closed
-        data = self.data
-        result, detections = data.triangulation, data.detections
-        if (
-            result is not None
-            and detections is not None
-            and result.inliers.shape[1] == len(detections.score[0])
-        ):
-            force_in, force_out = self.document.override_masks(detections.frame_count)
-            self.ransac_inspector.set_data(
-                self.document.cameras,
-                detections.score > 0,
-                result.inliers,
-                result.reproj_error,
-                detections.score,
-                force_in=force_in,
-                force_out=force_out,
-                fps=self.document.session.fps,
-            )
-            figures = data.rejection_figures()
-            self.quality_panel.set_reprojection_errors(
-                figures.inlier_errors_px, figures.threshold_px
-            )
-            self.quality_panel.set_rejection_rates(figures.rates)
-            frames_with = np.flatnonzero(figures.per_frame)
-            self.timeline.set_markers("rejections", frames_with, figures.per_frame[frames_with])
-        else:
-            self.ransac_inspector.clear()
+        data, result = self.data, self.data.triangulation
+        steps = [self._show_rejected_rows, self._show_rejection_figures]
         if frames is not None or result is not None:
-            self.show_frame(self.playback.frame)
+            steps.append(lambda: self.show_frame(self.playback.frame))
+        if frames is not None:
+            for step in steps:
+                step()
+            return
+        self._run_spaced(steps, lambda: self.data is data and data.triangulation is result)
+
+    def _show_rejected_rows(self) -> None:
+        rows = self.data.detection_rows()
+        if rows is None:
+            self.ransac_inspector.clear()
+        else:
+            self.ransac_inspector.set_rows(self.document.cameras, rows, self.document.session.fps)
+
+    def _show_rejection_figures(self) -> None:
+        figures = self.data.rejection_figures() if self.data.detection_rows() else None
+        if figures is None:
+            return
+        self.quality_panel.set_reprojection_errors(figures.inlier_errors_px, figures.threshold_px)
+        self.quality_panel.set_rejection_rates(figures.rates)
+        frames_with = np.flatnonzero(figures.per_frame)
+        self.timeline.set_markers("rejections", frames_with, figures.per_frame[frames_with])
+
+    def _run_spaced(self, steps: list, still: Callable[[], bool]) -> None:
+        """Run ``steps`` a few milliseconds apart while ``still()`` holds and the session is
+        open; :attr:`loaded` is false until they are done."""
+        self._showing += 1
+        run_spaced(
+            self,
+            steps,
+            wanted=lambda: self.document is not None and still(),
+            finished=self._shown,
+        )
 
     def _motion_changed(self) -> None:
+        """Show the new motion in steps a few milliseconds apart (each well under 100 ms even
+        with software rendering), so that the window answers while a long session arrives."""
         if self.document is None or self.data is None:
             return  # a read that ended after its session closed
-        motion = self.data.motion
-        if motion is None:
-            self.scene3d.set_motion(None)
-        else:
-            self.scene3d.set_motion(motion.joints, motion.pressed, self.document.session.fps)
-        # The meshes and the fingering a moment later: the window answers in between.
-        QTimer.singleShot(5, self, lambda: self._motion_details(self.data, motion))
-
-    def _motion_details(self, data, motion) -> None:
-        if self.document is None or self.data is not data or data.motion is not motion:
-            return  # the motion changed since: its own update follows
+        data, motion = self.data, self.data.motion
+        meshes: list = []  # the hand meshes, once made
+        steps = [
+            lambda: self._show_motion(motion),
+            self._render_scene_soon,
+            self._update_fingering,
+        ]
         if motion is not None:
-            self._show_hand_meshes()
-        self._update_fingering()
-        if motion is not None and motion.stage == "ik":
-            self._mark_ik_corrections()
+            # The hand models are made once, one step each (about 50 ms each at the first open).
+            steps += [built_in_models_step(side) for side in SIDES]
+            steps += [
+                lambda: meshes.append(data.hand_meshes()),
+                lambda: _pose_first(meshes[0], self.playback.frame),
+                lambda: self._show_hand_meshes(meshes[0]),
+                self._render_scene_soon,
+            ]
+            if motion.stage == "ik":
+                steps.append(self._mark_ik_corrections)
+        # A motion changed since has steps of its own.
+        self._run_spaced(steps, lambda: self.data is data and data.motion is motion)
 
-    def _show_hand_meshes(self) -> None:
+    def _shown(self, _completed: bool) -> None:
+        self._showing -= 1
+
+    @property
+    def loaded(self) -> bool:
+        """Whether the session's arrays have arrived and every view shows them (no background
+        read, no update in steps still under way)."""
+        return (self.data is None or self.data.loaded) and self._showing == 0
+
+    def _show_motion(self, motion) -> None:
+        if motion is None:
+            self.scene3d.set_motion(None, render=False)
+        else:
+            fps = self.document.session.fps
+            self.scene3d.set_motion(motion.joints, motion.pressed, fps, render=False)
+
+    def _show_hand_meshes(self, meshes) -> None:
         """The fitted hands as meshes, in the style the user last chose (mesh at first)."""
         had_meshes = self.scene3d.has_hand_meshes
         style = self.scene3d.hand_style if had_meshes else "mesh"
-        meshes = self.data.hand_meshes()
-        self.scene3d.set_hand_meshes(meshes, None if meshes is None else meshes.faces)
+        faces = None if meshes is None else meshes.faces
+        self.scene3d.set_hand_meshes(meshes, faces, render=False)
         if meshes is not None:
-            self.scene3d.set_hand_style(style)
+            self.scene3d.set_hand_style(style, render=False)
 
     def _mark_ik_corrections(self) -> None:
         per_frame = self.data.ik_corrections()

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from PySide6.QtCore import QObject, QTimer, Signal
+from PySide6.QtCore import QObject, Signal
 
 from app.document import SessionDocument
 from app.hand_meshes import FittedHandMeshes
@@ -27,9 +27,11 @@ from app.session_loader import (
     load_arrays,
     load_motion,
 )
+from app.spaced import run_spaced
 from pipeline.core.errors import InputError
 from pipeline.data.keypoints2d import Keypoints2D, load_keypoints2d
 from pipeline.data.layout import EVALUATION_FILE, TRUE_JOINTS_FILE, ground_truth_file, results_file
+from pipeline.reconstruction.inspection import DetectionRows, list_detections
 from pipeline.reconstruction.triangulation import (
     DetectionOverrides,
     RejectionFigures,
@@ -42,8 +44,6 @@ from pipeline.reconstruction.triangulation import (
 )
 from pipeline.stages import STAGES, Freshness
 
-#: Between two views' updates when a read arrives (ms): long enough for the window to answer.
-ANNOUNCE_MS = 5
 #: Meshes are shown only where the fitted joints' fingertips are the mesh's own, within this.
 MESH_TIP_TOLERANCE_MM = 2.0
 
@@ -94,6 +94,7 @@ class SessionData(QObject):
         self._overrides_edited_while_loading = False
         self._announcing = False
         self._rejections = None  # (the triangulation they are of, RejectionFigures)
+        self._detection_rows = None  # (the triangulation they are of, DetectionRows)
         self._mesh_parameters = None  # of the motion's result, read by the loader
         document.offsetsChanged.connect(self._offsets_changed)
         document.overridesChanged.connect(self._overrides_changed)
@@ -117,7 +118,7 @@ class SessionData(QObject):
         job = ProcessJob(
             "Loading",
             load_arrays,
-            (self.document.snapshot(), keypoints),
+            (self.document.snapshot(), keypoints, self.document.overrides),
             parent=self,
             worker=loader_worker,
         )
@@ -149,6 +150,8 @@ class SessionData(QObject):
         self._triangulation, self._triangulation_loaded = arrays.triangulation, True
         same = self._detections is arrays.detections and arrays.rejections is not None
         self._rejections = (arrays.triangulation, arrays.rejections) if same else None
+        rows = arrays.detection_rows
+        self._detection_rows = (arrays.triangulation, rows) if same and rows is not None else None
         self.triangulation_edited = False
         self._motion, self._motion_loaded = arrays.motion, True
         self._mesh_parameters = arrays.mesh_parameters
@@ -162,18 +165,18 @@ class SessionData(QObject):
             self.statusChanged.emit,
         ]
         self._announcing = True
-        self._announce(steps)
+        # A newer read that started meanwhile announces its own arrays.
+        run_spaced(
+            self,
+            steps,
+            wanted=lambda: self._loading is None and self.document is not None,
+            finished=self._announced,
+        )
 
-    def _announce(self, steps: list) -> None:
-        if self._loading is not None or self.document is None:
-            self._announcing = False  # a newer read started: it announces its own
-            return
-        if not steps:
-            self._announcing = False
+    def _announced(self, completed: bool) -> None:
+        self._announcing = False
+        if completed:
             self.loadedChanged.emit(True)
-            return
-        steps[0]()
-        QTimer.singleShot(ANNOUNCE_MS, self, lambda: self._announce(steps[1:]))
 
     def _reapply_overrides(self) -> None:
         if self._overrides_edited_while_loading:
@@ -272,6 +275,18 @@ class SessionData(QObject):
             self._rejections = (result, figures)
         return self._rejections[1]
 
+    def detection_rows(self) -> DetectionRows | None:
+        """The detections the RANSAC inspector lists, with the document's overrides (the
+        loader's; after an edit, the edited frames listed again)."""
+        result, detections = self.triangulation, self.detections
+        if result is None or detections is None or len(result.xyz) != detections.frame_count:
+            return None
+        if self._detection_rows is None or self._detection_rows[0] is not result:
+            masks = self.document.override_masks(detections.frame_count)
+            rows = _listed(result, detections, masks, slice(None))
+            self._detection_rows = (result, rows)
+        return self._detection_rows[1]
+
     def reload_results(self, *, background: bool = False) -> None:
         """Read every stage's result again (after a stage ran); with ``background``, in the
         loader process (the views keep what they show until the new results arrive)."""
@@ -313,9 +328,22 @@ class SessionData(QObject):
                 list(chosen),
                 DetectionOverrides(force_in, force_out),
             )
+            self._relist_detections(result, frames, (force_in, force_out))
             self.triangulation_edited = True
             self.triangulationChanged.emit(frames)
         self.statusChanged.emit()
+
+    def _relist_detections(self, before, frames: list[int] | None, masks) -> None:
+        """After an edit of ``frames``, list only them again (a long session's whole list takes
+        a few hundred milliseconds; one frame's, nothing)."""
+        held = self._detection_rows
+        if frames is None or held is None or held[0] is not before:
+            self._detection_rows = None  # listed again when asked for
+            return
+        chosen = np.unique(np.asarray(frames, dtype=np.intp))
+        chosen = chosen[(chosen >= 0) & (chosen < held[1].frame_count)]
+        again = _listed(self._triangulation, self.detections, masks, chosen)
+        self._detection_rows = (self._triangulation, held[1].replace_frames(chosen, again))
 
     # ------------------------------------------------------------------------------------------
     # Motion, figures
@@ -422,3 +450,17 @@ class SessionData(QObject):
             return json.loads(path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError):
             return None
+
+
+def _listed(result, detections, masks, frames) -> DetectionRows:
+    """The inspector's rows of ``frames`` (an index array, or a slice) of a triangulation."""
+    force_in, force_out = masks
+    score = detections.score[:, frames]
+    return list_detections(
+        score > 0,
+        result.inliers[:, frames],
+        result.reproj_error[:, frames],
+        score,
+        force_in[:, frames],
+        force_out[:, frames],
+    )

@@ -28,7 +28,9 @@ from pipeline.core.errors import InputError
 from pipeline.core.metrics import motion_pressed_keys
 from pipeline.core.progress import Progress
 from pipeline.data.capture import Capture
+from pipeline.data.fit_results import read_mesh_parameters
 from pipeline.data.keypoints2d import CameraKeypoints, Keypoints2D, load_keypoints2d
+from pipeline.data.overrides import DetectionKey
 from pipeline.stages import STAGES
 
 #: Arrays at least this large (bytes) go through a file, the rest through the pipe.
@@ -70,6 +72,10 @@ class SessionArrays:
         ``results/keypoints3d.npz`` (``None`` when missing or unreadable).
     rejections
         Its :class:`~pipeline.reconstruction.triangulation.RejectionFigures` over the detections.
+    detection_rows
+        The detections the RANSAC inspector lists
+        (:class:`~pipeline.reconstruction.inspection.DetectionRows`), with the overrides the
+        read was given.
     motion
         The most refined motion there is.
     mesh_parameters
@@ -87,15 +93,22 @@ class SessionArrays:
     detections: Any = None
     triangulation: Any = None
     rejections: Any = None
+    detection_rows: Any = None
     motion: Motion | None = None
     mesh_parameters: dict[str, Any] | None = None
     fingering: tuple[Any, Any] | None = None
     warnings: list[str] = field(default_factory=list)
 
 
-def load_arrays(capture: Capture, keypoints: bool, progress: Progress) -> SessionArrays:
-    """Everything the views show of ``capture`` (its detections only when ``keypoints``),
-    with its large arrays written to files (see the module's docstring)."""
+def load_arrays(
+    capture: Capture,
+    keypoints: bool,
+    overrides: dict[DetectionKey, str],
+    progress: Progress,
+) -> SessionArrays:
+    """Everything the views show of ``capture`` (its detections only when ``keypoints``; the
+    inspector's list with the user's ``overrides``), with its large arrays written to files
+    (see the module's docstring)."""
     session = capture.session
     arrays = SessionArrays(dict(session.sync.camera_offsets), session.sync.midi_offset_s)
     if keypoints:
@@ -104,6 +117,7 @@ def load_arrays(capture: Capture, keypoints: bool, progress: Progress) -> Sessio
     progress(0.5, "reading the triangulation")
     arrays.triangulation = _triangulation(capture, arrays.warnings)
     arrays.rejections = _rejections(capture, arrays)
+    arrays.detection_rows = _detection_rows(capture, arrays, overrides)
     progress(0.7, "reading the motion")
     arrays.motion = load_motion(capture, arrays.warnings)
     if arrays.motion is not None:
@@ -152,6 +166,26 @@ def _rejections(capture: Capture, arrays: SessionArrays):
     return rejection_figures(result, detections, capture.session.cameras)
 
 
+def _detection_rows(capture: Capture, arrays: SessionArrays, overrides: dict[DetectionKey, str]):
+    from pipeline.reconstruction.inspection import list_detections
+    from pipeline.reconstruction.triangulation import overrides_from_entries
+
+    if arrays.rejections is None:  # no triangulation of these detections
+        return None
+    result, detections = arrays.triangulation, arrays.detections
+    entries = [(*key, verdict) for key, verdict in overrides.items()]
+    masks, _ = overrides_from_entries(entries, capture.session.cameras, detections.frame_count)
+    rows = list_detections(
+        detections.score > 0,
+        result.inliers,
+        result.reproj_error,
+        detections.score,
+        masks.force_in,
+        masks.force_out,
+    )
+    return rows.with_worst_first()  # the inspector's first order, sorted here
+
+
 def load_motion(capture: Capture, warnings: list[str]) -> Motion | None:
     """The most refined motion there is (the latest stage's result that holds joints)."""
     for stage in STAGES.motion_stages():
@@ -173,12 +207,10 @@ def load_motion(capture: Capture, warnings: list[str]) -> Motion | None:
 def _mesh_parameters(capture: Capture, motion: Motion) -> dict[str, NDArray] | None:
     """The hand model's parameters of the motion's result, when it holds them (else ``None``:
     the session data reads them itself and says why)."""
-    from app.hand_meshes import read_parameters
-
     if not STAGES[motion.stage].hand_model:
         return None
     try:
-        return read_parameters(STAGES[motion.stage].result_path(capture.session.root))
+        return read_mesh_parameters(STAGES[motion.stage].result_path(capture.session.root))
     except (OSError, ValueError, KeyError, EOFError):
         return None
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import cache
@@ -356,8 +356,9 @@ def joint_label(hand: int, joint: int) -> str:
 class _ImageItem(QGraphicsItem):
     """The video frame, drawn as it is (no conversion) with OpenCV's pixel-centre convention."""
 
-    def __init__(self, size: tuple[int, int]) -> None:
+    def __init__(self, size: tuple[int, int], changed: Callable[[], None]) -> None:
         super().__init__()
+        self._changed = changed  # see CameraView._build_scene
         self._image = QImage()
         self._rect = QRectF()
         self.set_size(size)
@@ -369,7 +370,7 @@ class _ImageItem(QGraphicsItem):
 
     def set_image(self, image: QImage | None) -> None:
         self._image = QImage() if image is None else image
-        self.update()
+        self._changed()
 
     @property
     def image(self) -> QImage:
@@ -474,8 +475,9 @@ class _OverlayItem(QGraphicsItem):
 
     OPACITY_STEPS = 8  # bones are batched by opacity, rounded to this many steps
 
-    def __init__(self) -> None:
+    def __init__(self, changed: Callable[[], None]) -> None:
         super().__init__()
+        self._changed = changed  # see CameraView._build_scene
         self._bounds = QRectF()
         self.show_detections = self.show_skeleton = self.show_reprojection = True
         self._bone_pens = [_pen(color, 2.0) for color in HAND_COLORS]
@@ -498,7 +500,7 @@ class _OverlayItem(QGraphicsItem):
             np.zeros((HANDS, JOINTS), bool),
             np.zeros((HANDS, JOINTS), bool),
         )
-        self.update()
+        self._changed()
 
     def set_bounds(self, rect: QRectF) -> None:
         self.prepareGeometryChange()
@@ -517,7 +519,7 @@ class _OverlayItem(QGraphicsItem):
         self._sprite_index = sprite
         self._sprite_opacity = opacity[hands, joints]
         self.drawing = OverlayDrawing(states, opacity, bones, reprojected, residuals)
-        self.update()
+        self._changed()
 
     def _batch_bones(self, overlay: DetectionOverlay, finite, opacity) -> NDArray[np.bool_]:
         parent, child = np.array(HAND_BONES).T
@@ -555,7 +557,7 @@ class _OverlayItem(QGraphicsItem):
 
     def set_selection(self, xy: tuple[float, float] | None) -> None:
         self._selection_xy = xy
-        self.update()
+        self._changed()
 
     # -- painting ----------------------------------------------------------------------------
 
@@ -694,9 +696,13 @@ class CameraView(QGraphicsView):
         # Items move every frame: a spatial index would cost more than it saves.
         scene.setItemIndexMethod(QGraphicsScene.ItemIndexMethod.NoIndex)
         self.setScene(scene)
-        self._image_item = _ImageItem(self._image_size)
+        # The items ask the view to repaint, not the scene: the scene would handle its dirty
+        # items at once and flush the whole window for each view (in a window with an OpenGL
+        # widget, as the main window's 3D view, each flush composites the window again), while
+        # the viewports' updates make one repaint of the window for all the views together.
+        self._image_item = _ImageItem(self._image_size, self._refresh)
         scene.addItem(self._image_item)
-        self._overlay_item = _OverlayItem()
+        self._overlay_item = _OverlayItem(self._refresh)
         self._overlay_item.setZValue(1.0)
         scene.addItem(self._overlay_item)
         self._update_scene_rect()
@@ -711,9 +717,8 @@ class CameraView(QGraphicsView):
         self._overlay_item.set_bounds(scene_rect)
 
     def _refresh(self) -> None:
-        # Through the scene, so that a label change and the items' changes of the same frame
-        # make one repaint (the scene's updates are gathered and handled together later).
-        self.scene().update()
+        # The viewport's update is posted: the changes of one frame make one repaint.
+        self.viewport().update()
 
     # -- facts -------------------------------------------------------------------------------
 

@@ -49,8 +49,16 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from pipeline.core.hand_template import DIGIT_NAMES
 from pipeline.core.skeleton import JOINT_NAMES
+from pipeline.reconstruction.inspection import (
+    GROUP_NAMES,
+    GROUP_OF_JOINT,
+    DetectionRows,
+    Override,
+    list_detections,
+    rejections_per_bin,
+    rejections_per_frame,
+)
 from widgets.plots import HeatMap
 
 __all__ = [
@@ -65,18 +73,15 @@ __all__ = [
     "DetectionRows",
     "RansacInspector",
     "RejectionTableModel",
-    "counts_per_bin",
-    "rejection_shares",
-    "rejections_per_group",
     "time_bin_starts",
 ]
 
 #: The 21 joints in MediaPipe's order.
 JOINT_NAMES: tuple[str, ...] = JOINT_NAMES
 #: The groups of joints the filters and the heat map's coarse rows use: the wrist, then the digits.
-FINGER_NAMES: tuple[str, ...] = ("wrist", *DIGIT_NAMES)
+FINGER_NAMES: tuple[str, ...] = GROUP_NAMES
 #: ``(21,)`` index into :data:`FINGER_NAMES` of each joint (wrist 0; thumb 1-4 -> 1; ...).
-FINGER_OF_JOINT: NDArray[np.intp] = np.array([0, *np.repeat(np.arange(1, 6), 4)], dtype=np.intp)
+FINGER_OF_JOINT: NDArray[np.intp] = GROUP_OF_JOINT
 #: Hand 0 is the left hand, 1 the right.
 HAND_NAMES: tuple[str, ...] = ("L", "R")
 #: The override column's text for 0 (none), 1 (forced in) and 2 (forced out).
@@ -107,8 +112,6 @@ COLUMNS: tuple[str, ...] = (
 #: The item data role holding a cell's raw value (int or float; NaN for a missing error).
 SORT_ROLE = Qt.ItemDataRole.UserRole
 
-_NO_OVERRIDE, _FORCED_IN, _FORCED_OUT = range(3)
-
 
 class Detection(NamedTuple):
     """One row of the table: a single detection of one joint by one camera in one frame."""
@@ -122,73 +125,29 @@ class Detection(NamedTuple):
     override: int
 
 
-# ----------------------------------------------------------------------------------------------
-# The rows: rejected and overridden detections as numpy columns
-
-
-class DetectionRows:
-    """The table's rows as flat arrays, in canonical order (frame, camera, hand, joint).
-
-    Parameters
-    ----------
-    mask
-        ``(C, F, 2, 21)`` bool: the detections to list.
-    reproj_error, score
-        ``(C, F, 2, 21)`` reprojection error (px) and detector score of every detection.
-    forced_in, forced_out
-        ``(C, F, 2, 21)`` bool: the user's overrides (forced out wins where both are set).
-
-    Attributes
-    ----------
-    frame, camera, hand, joint, finger, override
-        ``(N,)`` integers (override: 0 none, 1 forced in, 2 forced out).
-    error, score
-        ``(N,)`` float64 reprojection error (px, NaN where there is none) and detector score.
-    """
-
-    def __init__(self, mask: NDArray[np.bool_], reproj_error, score, forced_in, forced_out) -> None:
-        # Frame-major, so that np.nonzero yields the canonical order without a sort.
-        frame, camera, hand, joint = np.nonzero(np.asarray(mask).transpose(1, 0, 2, 3))
-        self.camera, self.frame, self.hand, self.joint = camera, frame, hand, joint
-        where = (self.camera, self.frame, self.hand, self.joint)
-        self.finger = FINGER_OF_JOINT[self.joint]
-        self.error = np.asarray(reproj_error)[where].astype(np.float64)
-        self.score = np.asarray(score)[where].astype(np.float64)
-        self.override = np.where(
-            np.asarray(forced_out)[where],
-            _FORCED_OUT,
-            np.where(np.asarray(forced_in)[where], _FORCED_IN, _NO_OVERRIDE),
-        ).astype(np.int8)
-
-    @classmethod
-    def empty(cls) -> DetectionRows:
-        shape = (0, 0, 2, 21)
-        none = np.zeros(shape, dtype=bool)
-        return cls(none, np.zeros(shape), np.zeros(shape), none, none)
-
-    def __len__(self) -> int:
-        return int(self.frame.size)
-
-    def column(self, column: int) -> NDArray:
-        """``(N,)`` the raw values of a table column (frames for the time column)."""
-        return {
-            FRAME_COLUMN: self.frame,
-            TIME_COLUMN: self.frame,
-            CAMERA_COLUMN: self.camera,
-            HAND_COLUMN: self.hand,
-            FINGER_COLUMN: self.finger,
-            JOINT_COLUMN: self.joint,
-            ERROR_COLUMN: self.error,
-            SCORE_COLUMN: self.score,
-            OVERRIDE_COLUMN: self.override,
-        }[column]
+def _column(rows: DetectionRows, column: int) -> NDArray:
+    """``(N,)`` the raw values of a table column (frames for the time column)."""
+    return {
+        FRAME_COLUMN: rows.frame,
+        TIME_COLUMN: rows.frame,
+        CAMERA_COLUMN: rows.camera,
+        HAND_COLUMN: rows.hand,
+        FINGER_COLUMN: rows.finger,
+        JOINT_COLUMN: rows.joint,
+        ERROR_COLUMN: rows.error,
+        SCORE_COLUMN: rows.score,
+        OVERRIDE_COLUMN: rows.override,
+    }[column]
 
 
 def _sorted_order(rows: DetectionRows, column: int, order: Qt.SortOrder) -> NDArray[np.intp]:
     """Row indices sorted by ``column``; ties keep the canonical order, missing values go last."""
-    if column < 0:
-        return np.arange(len(rows))
-    key = rows.column(column).astype(np.float64)
+    ascending = order == Qt.SortOrder.AscendingOrder
+    if column < 0 or (column in (FRAME_COLUMN, TIME_COLUMN) and ascending):
+        return np.arange(len(rows))  # the canonical order is frame-major
+    if column == ERROR_COLUMN:
+        return rows.by_error(descending=not ascending)
+    key = _column(rows, column).astype(np.float64)
     if order == Qt.SortOrder.DescendingOrder:
         key = -key
     return np.argsort(np.where(np.isnan(key), np.inf, key), kind="stable")
@@ -312,7 +271,7 @@ class RejectionTableModel(QAbstractTableModel):
         return None
 
     def _raw(self, i: int, column: int) -> int | float:
-        value = self._rows.column(column)[i]
+        value = _column(self._rows, column)[i]
         if column == TIME_COLUMN:
             return float(value) / self._fps
         return float(value) if column in (ERROR_COLUMN, SCORE_COLUMN) else int(value)
@@ -377,37 +336,12 @@ def _filter_mask(rows: DetectionRows, filters: dict[str, Any]) -> NDArray[np.boo
         with np.errstate(invalid="ignore"):
             mask &= rows.error >= filters["min_error_px"]
     if filters["overridden_only"]:
-        mask &= rows.override != _NO_OVERRIDE
+        mask &= rows.override != Override.NONE
     return mask
 
 
 # ----------------------------------------------------------------------------------------------
 # Heat-map counts
-
-
-def rejections_per_group(rejected: NDArray[np.bool_], by_joint: bool) -> NDArray[np.int32]:
-    """Rejections per frame and row group.
-
-    Parameters
-    ----------
-    rejected
-        ``(C, F, 2, 21)`` bool.
-    by_joint
-        Groups are the 21 joints; else the 6 fingers of :data:`FINGER_NAMES`.
-
-    Returns
-    -------
-    ``(C, F, 2, G)`` int32 counts, ``G`` 21 or 6.
-    """
-    if by_joint:
-        return rejected.astype(np.int32)
-    # Each finger's four joints added as bytes (at most 4), ten times faster than reduceat.
-    joints = np.ascontiguousarray(rejected, dtype=bool).view(np.uint8)
-    digits = joints[..., 1:].reshape(*joints.shape[:-1], 5, 4)
-    counts = np.empty((*joints.shape[:-1], 6), dtype=np.int32)
-    counts[..., 0] = joints[..., 0]
-    counts[..., 1:] = digits[..., 0] + digits[..., 1] + digits[..., 2] + digits[..., 3]
-    return counts
 
 
 def time_bin_starts(frame_count: int, bin_s: float, fps: float) -> NDArray[np.intp]:
@@ -421,17 +355,6 @@ def time_bin_starts(frame_count: int, bin_s: float, fps: float) -> NDArray[np.in
     starts = np.ceil(np.arange(bins) * frames_per_bin - 1e-9).astype(np.intp)
     # A last bin shorter than a frame would start at the end of the timeline: none there.
     return starts[(starts < frame_count) | (np.arange(bins) == 0)]
-
-
-def counts_per_bin(per_frame: NDArray[np.int32], starts: NDArray[np.intp]) -> NDArray[np.int64]:
-    """Sum ``(C, F, 2, G)`` per-frame counts over the time bins beginning at ``starts`` (B,).
-
-    Returns
-    -------
-    ``(C, 2, G, B)`` counts.
-    """
-    summed = np.add.reduceat(per_frame.astype(np.int64), starts, axis=1)
-    return summed.transpose(0, 2, 3, 1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -472,8 +395,6 @@ class RansacInspector(QWidget):
         super().__init__(parent)
         self._cameras: tuple[str, ...] = ()
         self._fps = 1.0
-        self._rejected = np.zeros((0, 0, 2, 21), dtype=bool)
-        self._per_frame = np.zeros((0, 0, 2, 6), dtype=np.int32)
         self._bin_starts = np.zeros(1, dtype=np.intp)
         self._rates: dict[str, float] = {}
         self.summary_label = QLabel()
@@ -599,9 +520,7 @@ class RansacInspector(QWidget):
 
     def clear(self) -> None:
         """Show nothing (no triangulation yet)."""
-        shape = (len(self._cameras), 0, 2, 21)
-        false = np.zeros(shape, dtype=bool)
-        self.set_data(self._cameras, false, false, np.zeros(shape), np.zeros(shape))
+        self.set_rows(self._cameras, DetectionRows.empty(len(self._cameras)), self._fps)
 
     def set_data(
         self,
@@ -659,23 +578,30 @@ class RansacInspector(QWidget):
             checked[name] = np.asarray(array, dtype=dtype)
             if checked[name].shape != shape:
                 raise ValueError(f"{name} must have the shape of detected {shape}")
-        self._store(tuple(cameras), detected, checked, float(fps))
-
-    def _store(self, cameras: tuple[str, ...], detected, arrays: dict[str, NDArray], fps) -> None:
-        forced_in = detected & arrays["force_in"]
-        forced_out = detected & arrays["force_out"]
-        self._cameras, self._fps = cameras, fps
-        self._rejected = detected & ~arrays["inliers"] & ~forced_out
-        listed = detected & (~arrays["inliers"] | forced_in | forced_out)
-        rows = DetectionRows(listed, arrays["reproj_error"], arrays["score"], forced_in, forced_out)
-        self._keep_camera_filter(cameras)
-        self.model.set_rows(rows, cameras, fps)
-        shares = rejection_shares(detected, self._rejected)
-        self._rates = {name: float(share) for name, share in zip(cameras, shares, strict=True)}
-        self.summary_label.setText(
-            _summary(cameras, detected, self._rejected, forced_in, forced_out)
+        rows = list_detections(
+            detected,
+            checked["inliers"],
+            checked["reproj_error"],
+            checked["score"],
+            checked["force_in"],
+            checked["force_out"],
         )
-        self._per_frame = rejections_per_group(self._rejected, self._by_joint())
+        self.set_rows(cameras, rows, fps)
+
+    def set_rows(self, cameras: Sequence[str], rows: DetectionRows, fps: float = 59.94) -> None:
+        """Show detections already listed (:func:`~pipeline.reconstruction.inspection.
+        list_detections`, for instance where the session was read): draws, counts nothing
+        over the full masks. Keeps the filters and the sort order."""
+        if not fps > 0:
+            raise ValueError(f"fps must be positive, got {fps}")
+        if rows.camera_count != len(cameras):
+            raise ValueError(f"rows of {rows.camera_count} cameras for {len(cameras)} names")
+        self._cameras, self._fps = tuple(cameras), float(fps)
+        self._keep_camera_filter(self._cameras)
+        self.model.set_rows(rows, self._cameras, self._fps)
+        shares = rows.shares()
+        self._rates = {name: float(share) for name, share in zip(cameras, shares, strict=True)}
+        self.summary_label.setText(_summary(self._cameras, rows))
         self._update_heatmap()
         self._update_shown()
 
@@ -699,7 +625,7 @@ class RansacInspector(QWidget):
 
     def rejected_count(self) -> int:
         """RANSAC rejections (detected, not inliers, not forced out)."""
-        return int(np.count_nonzero(self._rejected))
+        return int(np.count_nonzero(self.model.rows.rejected))
 
     def rejection_rates(self) -> dict[str, float]:
         """Camera name -> the share of its detections that were rejected (NaN: no detections)."""
@@ -722,16 +648,16 @@ class RansacInspector(QWidget):
     # Heat map ---------------------------------------------------------------------------------
 
     def _on_rows_changed(self) -> None:
-        self._per_frame = rejections_per_group(self._rejected, self._by_joint())
         self._update_heatmap()
 
     def _update_heatmap(self) -> None:
-        cameras, frames = self._rejected.shape[:2]
-        if cameras == 0 or frames == 0:
+        rows = self.model.rows
+        frames = rows.frame_count
+        if rows.camera_count == 0 or frames == 0:
             self.heatmap.set_data(np.zeros((0, 0)))
             return
         self._bin_starts = time_bin_starts(frames, self.bin_seconds(), self._fps)
-        counts = counts_per_bin(self._per_frame, self._bin_starts)
+        counts = rejections_per_bin(rows, self._bin_starts, self._by_joint())
         groups = counts.shape[2]
         names = JOINT_NAMES if self._by_joint() else FINGER_NAMES
         row_labels = [
@@ -754,14 +680,15 @@ class RansacInspector(QWidget):
 
     def _on_cell_clicked(self, row: int, column: int) -> None:
         """Go to the cell's frame with the most rejections (its first frame when it has none)."""
-        groups = self._per_frame.shape[3]
+        rows, by_joint = self.model.rows, self._by_joint()
+        groups = len(JOINT_NAMES) if by_joint else len(FINGER_NAMES)
         camera, hand, group = np.unravel_index(row, (len(self._cameras), 2, groups))
-        edges = [*self._bin_starts, self._per_frame.shape[1]]
-        first, end = edges[column], edges[column + 1]
-        counts = self._per_frame[camera, first:end, hand, group]
+        edges = [*self._bin_starts, rows.frame_count]
+        frames = range(int(edges[column]), int(edges[column + 1]))
+        counts = rejections_per_frame(rows, int(camera), int(hand), int(group), by_joint, frames)
         if counts.size == 0:
             return
-        frame = first + int(np.argmax(counts))
+        frame = frames.start + int(np.argmax(counts))
         joint = int(group) if self._by_joint() else (0 if group == 0 else -1)
         self.goTo.emit(frame, self._cameras[camera], int(hand), joint)
 
@@ -792,33 +719,21 @@ class RansacInspector(QWidget):
         )
 
 
-def rejection_shares(detected: NDArray[np.bool_], rejected: NDArray[np.bool_]) -> NDArray:
-    """``(C,)`` the share of each camera's ``(C, F, 2, 21)`` detections that were rejected.
-
-    NaN for a camera without detections.
-    """
-    counts = detected.sum(axis=(1, 2, 3))
-    rejections = rejected.sum(axis=(1, 2, 3))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(counts > 0, rejections / np.maximum(counts, 1), np.nan)
-
-
-def _summary(cameras, detected, rejected, forced_in, forced_out) -> str:
+def _summary(cameras: Sequence[str], rows: DetectionRows) -> str:
     """The summary line (rich text)."""
-    total = int(np.count_nonzero(detected))
+    total = int(rows.detected.sum())
     if total == 0:
         return "No detections to inspect: run the triangulation."
-    count = int(np.count_nonzero(rejected))
+    count = int(np.count_nonzero(rows.rejected))
     parts = [f"<b>{count:,}</b> of {total:,} detections rejected ({count / total:.1%})"]
-    shares = rejection_shares(detected, rejected)
     per_camera = ", ".join(
         f"{name} {'n/a' if np.isnan(share) else f'{share:.1%}'}"
-        for name, share in zip(cameras, shares, strict=True)
+        for name, share in zip(cameras, rows.shares(), strict=True)
     )
     parts.append(f"per camera: {per_camera}")
     overridden = [
-        (int(np.count_nonzero(forced_out)), "forced out"),
-        (int(np.count_nonzero(forced_in)), "forced in"),
+        (rows.count(Override.FORCED_OUT), "forced out"),
+        (rows.count(Override.FORCED_IN), "forced in"),
     ]
     parts += [f"{n:,} {what}" for n, what in overridden if n]
     return " · ".join(parts)

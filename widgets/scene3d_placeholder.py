@@ -32,14 +32,23 @@ class Scene3DPlaceholder(QLabel):
         return "skeleton"
 
     def set_motion(
-        self, joints: Any, pressed: Any = None, fps: float = 59.94, depression: Any = None
+        self,
+        joints: Any,
+        pressed: Any = None,
+        fps: float = 59.94,
+        depression: Any = None,
+        *,
+        render: bool = True,
     ) -> None:
         """Nothing to draw."""
 
-    def set_hand_meshes(self, verts: Any, faces: Any = None) -> None:
+    def set_hand_meshes(self, verts: Any, faces: Any = None, *, render: bool = True) -> None:
         """Nothing to draw."""
 
-    def set_hand_style(self, style: str) -> None:
+    def set_hand_style(self, style: str, *, render: bool = True) -> None:
+        """Nothing to draw."""
+
+    def render(self) -> None:
         """Nothing to draw."""
 
     def set_calibration(self, calibration: Any) -> None:

@@ -30,7 +30,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import pyvista as pv
 from numpy.typing import ArrayLike, NDArray
-from PySide6.QtCore import QEvent, QObject, QSignalBlocker, Qt
+from PySide6.QtCore import QEvent, QObject, QSignalBlocker, Qt, QTimer
 from PySide6.QtGui import QAction, QActionGroup
 from PySide6.QtWidgets import QLabel, QSizePolicy, QSpinBox, QToolBar, QVBoxLayout, QWidget
 from pyvistaqt import QtInteractor
@@ -110,6 +110,12 @@ def bone_cells(visible: NDArray[np.bool_]) -> NDArray[np.int64]:
     return np.hstack([np.full((len(kept), 1), 2, dtype=np.int64), kept]).ravel()
 
 
+#: How long the view waits for its OpenGL context (and between the two renders) when warming up.
+WARM_UP_RETRY_MS = 50
+#: At most about this many frames are read to find where a motion plays (:func:`playing_range_x`).
+PLAYING_RANGE_FRAMES = 2048
+
+
 def playing_range_x(
     joints: NDArray[np.float64], pad_m: float = 0.06, min_width_m: float = 0.5
 ) -> tuple[float, float] | None:
@@ -128,7 +134,9 @@ def playing_range_x(
     -------
     ``None`` when no joint is finite.
     """
-    x = joints[..., 0]
+    # A few thousand frames spread over the motion frame it as well as all of them would.
+    step = max(1, len(joints) // PLAYING_RANGE_FRAMES)
+    x = np.asarray(joints[::step, ..., 0], dtype=np.float64)
     x = x[np.isfinite(x)]
     if x.size == 0:
         return None
@@ -655,6 +663,10 @@ class Scene3D(QWidget):
 
     def __init__(self, parent: QWidget | None = None, geometry: PianoGeometry = GRAND) -> None:
         super().__init__(parent)
+        # A window of its own: an OpenGL widget makes Qt composite its whole top-level window
+        # through OpenGL on every repaint of any widget in it (20 ms instead of 6 for a camera
+        # frame with software OpenGL); in a native child window only this view pays for that.
+        self.setAttribute(Qt.WidgetAttribute.WA_NativeWindow)
         self.geometry = geometry
         self._joints: NDArray[np.float64] | None = None
         self._tips: NDArray[np.float64] | None = None
@@ -666,6 +678,7 @@ class Scene3D(QWidget):
         self._preset_pose: CameraPose | None = None
         self._focus_x: tuple[float, float] | None = None
         self._closed = False
+        self._warmed_up = False
 
         self.plotter = QtInteractor(self, auto_update=False, lighting="none")
         self.plotter.setMinimumSize(320, 200)
@@ -779,6 +792,8 @@ class Scene3D(QWidget):
         pressed: ArrayLike | None = None,
         fps: float = 59.94,
         depression: ArrayLike | None = None,
+        *,
+        render: bool = True,
     ) -> None:
         """Show a two-hand motion (or none).
 
@@ -794,6 +809,9 @@ class Scene3D(QWidget):
             Frames per second of the motion (for the time read-out).
         depression
             (F, 88) key dip at the front edge in metres. By default a pressed key is fully down.
+        render
+            ``False`` leaves the drawing to a later :meth:`render` (a software renderer takes
+            tens of milliseconds: a caller may want the GUI thread to answer in between).
         """
         self.fps = float(fps)
         if joints is None:
@@ -801,9 +819,11 @@ class Scene3D(QWidget):
             self._hand_meshes.set_meshes(None, ())
             self._set_mesh_available(False)
             self._keep_preset_framed()
-            self.set_frame(0)
+            self._show_frame(0, render)
             return
-        joints = np.asarray(joints, dtype=np.float64)
+        joints = np.asarray(joints)  # float32 stays so: a long motion is not copied
+        if not np.issubdtype(joints.dtype, np.floating):
+            joints = joints.astype(np.float64)
         if joints.ndim != 4 or joints.shape[1:] != (2, 21, 3):
             raise ValueError(f"joints must have shape (F, 2, 21, 3), got {joints.shape}")
         frames = len(joints)
@@ -813,7 +833,7 @@ class Scene3D(QWidget):
             else (_checked_keys(pressed, frames, "pressed").astype(bool))
         )
         if depression is None:
-            dip = pressed * self.geometry.key_travel
+            dip = None  # a pressed key is fully down: worked out per frame
         else:
             dip = np.nan_to_num(_checked_keys(depression, frames, "depression").astype(float))
         self._joints = joints
@@ -824,10 +844,14 @@ class Scene3D(QWidget):
             self._hand_meshes.set_meshes(None, ())
             self._set_mesh_available(False)
         self._keep_preset_framed()
-        self.set_frame(min(self._frame, frames - 1))
+        self._show_frame(min(self._frame, frames - 1), render)
 
     def set_hand_meshes(
-        self, verts: ArrayLike | None, faces: ArrayLike | Sequence[ArrayLike] | None = None
+        self,
+        verts: ArrayLike | None,
+        faces: ArrayLike | Sequence[ArrayLike] | None = None,
+        *,
+        render: bool = True,
     ) -> None:
         """Give the skinned hand meshes of every frame of the motion, or ``None`` to drop them.
 
@@ -841,13 +865,16 @@ class Scene3D(QWidget):
         faces
             (T, 3) triangles shared by both hands, or a pair of (T, 3) arrays (left, right).
 
+        render
+            ``False`` leaves the drawing to a later :meth:`render`.
+
         Showing the meshes switches the hands to mesh style; :meth:`set_hand_style` switches
         back.
         """
         if verts is None:
             self._hand_meshes.set_meshes(None, ())
             self._set_mesh_available(False)
-            self.set_hand_style("skeleton")
+            self.set_hand_style("skeleton", render=render)
             return
         if isinstance(verts, np.ndarray) or not isinstance(verts, HandMeshFrames):
             verts = np.asarray(verts, dtype=np.float32)
@@ -862,9 +889,9 @@ class Scene3D(QWidget):
         pair = _face_pair(faces, verts.shape[2])
         self._hand_meshes.set_meshes(verts, pair)
         self._set_mesh_available(True)
-        self.set_hand_style("mesh")
+        self.set_hand_style("mesh", render=render)
 
-    def set_hand_style(self, style: str) -> None:
+    def set_hand_style(self, style: str, *, render: bool = True) -> None:
         """Draw the hands as ``"skeleton"`` or as ``"mesh"`` (when meshes were given)."""
         if style not in ("skeleton", "mesh"):
             raise ValueError(f"hand style must be 'skeleton' or 'mesh', not {style!r}")
@@ -872,7 +899,7 @@ class Scene3D(QWidget):
         with QSignalBlocker(self.toggle_actions["mesh"]):
             self.toggle_actions["mesh"].setChecked(mesh)
         self._apply_layer_switches()
-        self._render_frame()
+        self._render_frame(render)
 
     @property
     def has_hand_meshes(self) -> bool:
@@ -894,10 +921,17 @@ class Scene3D(QWidget):
 
     def set_frame(self, frame: int) -> None:
         """Move keys, hands and trails to ``frame`` (clamped to the motion) and render once."""
+        self._show_frame(frame, render=True)
+
+    def render(self) -> None:
+        """Draw the scene as it is now (after changes made with ``render=False``)."""
+        self._render()
+
+    def _show_frame(self, frame: int, render: bool) -> None:
         if self._closed:
             return
         self._frame = int(np.clip(frame, 0, max(self.frame_count - 1, 0)))
-        self._render_frame()
+        self._render_frame(render)
 
     def set_trajectory_window(self, frames: int) -> None:
         """Show ``frames`` frames of fingertip trail on each side of the current frame."""
@@ -931,6 +965,31 @@ class Scene3D(QWidget):
         """Close the plotter (releasing its render window) and the widget."""
         self._close_plotter()
         return super().close()
+
+    def showEvent(self, event) -> None:
+        super().showEvent(event)
+        if not self._warmed_up:
+            self._warmed_up = True
+            QTimer.singleShot(0, self, self._warm_up)
+
+    def _warm_up(self) -> None:
+        """Draw the hands' and trails' kinds of actor once, hidden inside the keys, before any
+        motion comes: OpenGL compiles their shaders at their first draw, which with software
+        OpenGL more than doubled the first frame of a motion (86 ms instead of 34)."""
+        if self._closed or self._joints is not None:
+            return
+        if not self.plotter.isValid():  # no OpenGL context until the window is first shown
+            QTimer.singleShot(WARM_UP_RETRY_MS, self, self._warm_up)
+            return
+        x0, x1, y0, y1, z0, _z1 = self._keyboard.keyboard.mesh.bounds
+        inside = np.array([(x0 + x1) / 2, (y0 + y1) / 2, z0 + 0.004])
+        still = np.broadcast_to(inside, (2, 2, len(FINGERTIPS), 3)).copy()
+        self._skeleton.update(np.broadcast_to(inside, (2, 21, 3)).copy())
+        self._trails.update(still, 0)
+        self._render()
+        self._skeleton.hide_all()
+        self._trails.update(None, 0)
+        QTimer.singleShot(WARM_UP_RETRY_MS, self, self._render)
 
     def closeEvent(self, event) -> None:
         self._close_plotter()
@@ -1024,8 +1083,8 @@ class Scene3D(QWidget):
         self._trails.shown = self.toggle_actions["trails"].isChecked()
         self._frusta.set_shown(self.toggle_actions["cameras"].isChecked())
 
-    def _render_frame(self) -> None:
-        """Update every layer to the current frame, then render once."""
+    def _render_frame(self, render: bool = True) -> None:
+        """Update every layer to the current frame, then render once (unless not ``render``)."""
         if self._closed:
             return
         frame = self._frame
@@ -1033,15 +1092,20 @@ class Scene3D(QWidget):
             self._keyboard.update(np.zeros(KEY_COUNT, dtype=bool), np.zeros(KEY_COUNT))
             self._skeleton.hide_all()
         else:
-            self._keyboard.update(self._pressed[frame], self._dip[frame])
-            self._skeleton.update(self._joints[frame])
+            pressed = self._pressed[frame]
+            dip = pressed * self.geometry.key_travel if self._dip is None else self._dip[frame]
+            self._keyboard.update(pressed, dip)
+            self._skeleton.update(np.asarray(self._joints[frame], dtype=np.float64))
         self._hand_meshes.update(frame)
         self._trails.update(self._tips, frame)
         self._update_frame_label()
-        self._render()
+        if render:
+            self._render()
 
     def _render(self) -> None:
-        if not self._closed:
+        # Before its window is first shown the view has no OpenGL context yet (Qt warns "No
+        # fbo" at each try); it draws the scene as it is then when the window appears.
+        if not self._closed and self.plotter.isValid():
             self.plotter.render()
 
     def _update_frame_label(self) -> None:

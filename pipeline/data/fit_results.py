@@ -23,6 +23,9 @@ FIT_KEYS = ("joints", "global_orient", "pose", "transl", "betas")
 
 TIPS_PER_HAND = len(FINGERTIPS)
 
+MESH_PARAMETER_KEYS = ("global_orient", "pose", "transl", "betas", "fitted")
+"""What posing a fit's meshes reads (:func:`read_mesh_parameters`)."""
+
 
 def _fit_shapes(frames: int) -> dict[str, tuple[int, ...]]:
     return {
@@ -118,3 +121,10 @@ def read_ik(path: str | os.PathLike[str]) -> dict[str, NDArray]:
     result["corrected"] = arrays["corrected"].astype(bool)
     result["targets"] = arrays["targets"].astype(np.float32)
     return result
+
+
+def read_mesh_parameters(path: str | os.PathLike[str]) -> dict[str, NDArray]:
+    """The hand model's parameters of a fit or IK result file (:data:`MESH_PARAMETER_KEYS`),
+    as stored; ``KeyError``/``ValueError``/``OSError`` if unusable."""
+    with np.load(path, allow_pickle=False) as data:
+        return {key: np.asarray(data[key]) for key in MESH_PARAMETER_KEYS}

@@ -65,4 +65,4 @@ def processed_copy(processed_synthetic_session, tmp_path):
 
 def wait_loaded(qtbot, window, timeout_ms: int = 60_000) -> None:
     """Until the session's arrays have arrived from the loader process (and been shown)."""
-    qtbot.waitUntil(lambda: window.data is None or window.data.loaded, timeout=timeout_ms)
+    qtbot.waitUntil(lambda: window.loaded, timeout=timeout_ms)

@@ -30,13 +30,19 @@ def test_large_arrays_travel_as_files_that_are_mapped_and_removed(tmp_path):
 
 def test_the_loader_reads_what_the_views_would_read(processed_synthetic_session):
     capture = load_capture(processed_synthetic_session)
-    arrays = adopt_arrays(load_arrays(capture, True, no_progress()))
+    camera = capture.session.cameras[1]
+    overrides = {(camera, 3, 1, 8): "out", (camera, 4, 0, 0): "in"}
+    arrays = adopt_arrays(load_arrays(capture, True, overrides, no_progress()))
     keypoints = load_keypoints2d(capture.session.keypoints2d_path, capture.session.cameras)
     expected = common_timeline_detections(capture, keypoints)
     np.testing.assert_array_equal(arrays.detections.score, expected.score)
     np.testing.assert_array_equal(arrays.detections.xy, expected.xy)
     triangulation = read_keypoints3d(capture.session.root, capture.calibration)
     np.testing.assert_array_equal(arrays.triangulation.inliers, triangulation.inliers)
+    rows = arrays.detection_rows
+    forced = {(int(rows.frame[i]), int(rows.override[i])) for i in np.flatnonzero(rows.override)}
+    assert forced == {(3, 2), (4, 1)}  # the verdicts given to the read
+    assert len(rows) >= np.count_nonzero((expected.score > 0) & ~triangulation.inliers)
     assert arrays.motion.stage == "ik" and arrays.motion.pressed.shape[1] == 88
     fingering, _statistics = arrays.fingering
     assert len(fingering.finger) == len(capture.performance.notes)
@@ -53,6 +59,6 @@ def test_a_session_without_keypoints_says_why(processed_synthetic_session, tmp_p
     session = load_session(folder)
     session.keypoints2d = None
     save_session(session)
-    arrays = adopt_arrays(load_arrays(load_capture(folder), True, no_progress()))
+    arrays = adopt_arrays(load_arrays(load_capture(folder), True, {}, no_progress()))
     assert arrays.keypoints is None and "no 2D keypoints" in arrays.keypoints_error
     assert arrays.motion is not None  # the results are read all the same

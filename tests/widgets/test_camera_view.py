@@ -543,3 +543,41 @@ def test_a_view_can_be_maximized_and_the_grid_restored(qtbot, grid_and_source):
     grid.focus_camera("a")
     grid.toggle_focus("a")
     assert grid.focused_camera is None
+
+
+def test_new_frames_in_several_views_repaint_the_window_once(qtbot):
+    """Each view's change is the view's repaint, posted: in a window that also holds an OpenGL
+    widget (the main window's 3D view), a scene handling its own changes would composite the
+    whole window once per view."""
+    from PySide6.QtCore import QEvent, QObject
+    from PySide6.QtOpenGLWidgets import QOpenGLWidget
+    from PySide6.QtWidgets import QHBoxLayout, QWidget
+
+    class Counter(QObject):
+        requests = 0
+
+        def eventFilter(self, watched, event) -> bool:
+            if event.type() == QEvent.Type.UpdateRequest:
+                self.requests += 1
+            return False
+
+    window = QWidget()
+    qtbot.addWidget(window)
+    layout = QHBoxLayout(window)
+    views = [CameraView(f"cam{i}") for i in range(3)]
+    for view in views:
+        layout.addWidget(view)
+    layout.addWidget(QOpenGLWidget())
+    window.resize(900, 300)
+    window.show()
+    qtbot.waitExposed(window)
+    qtbot.wait(50)
+    counter = Counter()
+    window.windowHandle().installEventFilter(counter)
+    window.installEventFilter(counter)
+    image = QImage(640, 360, QImage.Format.Format_RGB888)
+    image.fill(QColor("gray"))
+    for view in views:
+        view.set_image(image)
+    qtbot.wait(50)
+    assert counter.requests == 1

@@ -9,6 +9,7 @@ pytest.importorskip("pytestqt")
 
 from PySide6.QtCore import Qt
 
+from pipeline.reconstruction.inspection import list_detections, rejections_per_bin
 from widgets.ransac_inspector import (
     CAMERA_COLUMN,
     ERROR_COLUMN,
@@ -19,7 +20,6 @@ from widgets.ransac_inspector import (
     JOINT_NAMES,
     SORT_ROLE,
     RansacInspector,
-    counts_per_bin,
     time_bin_starts,
 )
 
@@ -291,9 +291,11 @@ def test_time_bins_hold_whole_frames_at_fractional_rates():
     starts = time_bin_starts(1317, 1.0, 59.94)
     assert len(starts) == 22 and starts[0] == 0
     assert set(np.diff(starts).tolist()) <= {59, 60}
-    per_frame = np.ones((1, 1317, 2, 6), dtype=np.int32)
-    counts = counts_per_bin(per_frame, starts)
-    assert counts.shape == (1, 2, 6, 22) and counts.sum() == 1317 * 12
+    rejected = np.ones((1, 1317, 2, 21), dtype=bool)
+    rows = list_detections(rejected, ~rejected, np.zeros(rejected.shape), np.ones(rejected.shape))
+    counts = rejections_per_bin(rows, starts, by_joint=False)
+    assert counts.shape == (1, 2, 6, 22) and counts.sum() == 1317 * 42
+    assert counts[0, 0, 1, :].tolist() == [4 * n for n in np.diff([*starts, 1317])]
 
 
 def test_the_selected_detection_stays_selected_when_sorting(inspector):
