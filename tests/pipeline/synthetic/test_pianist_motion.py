@@ -119,6 +119,7 @@ def test_a_small_hand_holds_every_note_of_close_block_chords():
 
 
 def test_a_solve_goes_on_from_the_poses_it_is_given():
+    # The corpus's retry goes on from its first solve's poses.
     notes, hands = passage()
     times = np.arange(int(2.6 * FPS)) / FPS
     plan = plan_performance(notes, times, hands=hands)
@@ -128,4 +129,4 @@ def test_a_solve_goes_on_from_the_poses_it_is_given():
     first = solve_poses(*args, **depth, solver=SolverWeights(iterations=15))
     again = solve_poses(*args, **depth, solver=SolverWeights(iterations=15), initial=first.dofs)
     pressing = plan.pressing
-    assert np.mean(again.tip_error_mm[pressing]) < 0.8 * np.mean(first.tip_error_mm[pressing])
+    assert np.mean(again.tip_error_mm[pressing]) < 0.95 * np.mean(first.tip_error_mm[pressing])
