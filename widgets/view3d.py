@@ -116,6 +116,14 @@ WARM_UP_RETRY_MS = 50
 PLAYING_RANGE_FRAMES = 2048
 
 
+def software_opengl(render_window) -> bool:
+    """Whether ``render_window`` (with a current context) draws on the CPU (Mesa's llvmpipe or
+    softpipe, as on a machine without a GPU or under a virtual display)."""
+    capabilities = render_window.ReportCapabilities() or ""
+    renderer = next((line for line in capabilities.splitlines() if "renderer" in line), "")
+    return any(name in renderer.lower() for name in ("llvmpipe", "softpipe", "software"))
+
+
 def playing_range_x(
     joints: NDArray[np.float64], pad_m: float = 0.06, min_width_m: float = 0.5
 ) -> tuple[float, float] | None:
@@ -981,6 +989,10 @@ class Scene3D(QWidget):
         if not self.plotter.isValid():  # no OpenGL context until the window is first shown
             QTimer.singleShot(WARM_UP_RETRY_MS, self, self._warm_up)
             return
+        if software_opengl(self.plotter.render_window):
+            # Anti-aliasing is a full-screen pass: on a CPU it made each frame 40 % slower
+            # (31 ms instead of 19), more than a smooth edge is worth while scrubbing.
+            self.plotter.disable_anti_aliasing()
         x0, x1, y0, y1, z0, _z1 = self._keyboard.keyboard.mesh.bounds
         inside = np.array([(x0 + x1) / 2, (y0 + y1) / 2, z0 + 0.004])
         still = np.broadcast_to(inside, (2, 2, len(FINGERTIPS), 3)).copy()

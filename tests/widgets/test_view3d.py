@@ -352,3 +352,17 @@ def test_the_placeholder_answers_every_call_the_window_makes_of_the_3d_view(qtbo
             ), name
     placeholder.set_motion(np.zeros((3, 2, 21, 3)), None, 59.94)
     assert not placeholder.has_hand_meshes and placeholder.hand_style == "skeleton"
+
+
+def test_software_opengl_is_told_from_the_renderer_string():
+    from widgets.view3d import software_opengl
+
+    class Window:
+        def __init__(self, renderer: str) -> None:
+            self.renderer = renderer
+
+        def ReportCapabilities(self) -> str:  # VTK's name
+            return f"OpenGL vendor string:  Mesa\nOpenGL renderer string:  {self.renderer}\n"
+
+    assert software_opengl(Window("llvmpipe (LLVM 15.0.6, 256 bits)"))
+    assert not software_opengl(Window("NVIDIA GeForce RTX 4090/PCIe/SSE2"))
