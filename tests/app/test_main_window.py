@@ -17,6 +17,7 @@ from app.document import autosave_path
 from app.main_window import MainWindow
 from pipeline.core.errors import InputError
 from pipeline.data.capture import load_capture
+from pipeline.reconstruction.inspection import list_detections
 from pipeline.stages import STAGES
 from tests.app.conftest import wait_loaded
 from tests.sessions import write_minimal_session
@@ -198,6 +199,20 @@ def test_forcing_a_detection_out_retriangulates_its_frame(window_on, processed_c
     assert window.document.override(camera, frame, hand, joint) == "out"
     assert not data.triangulation.inliers[c, frame, hand, joint]
     assert not np.array_equal(data.triangulation.xyz[frame, hand, joint], before)
+    # The inspector's list had only the edited frame listed again: it equals a whole new list.
+    rows = window.ransac_inspector.model.rows
+    force_in, force_out = window.document.override_masks(data.detections.frame_count)
+    whole = list_detections(
+        data.detections.score > 0,
+        data.triangulation.inliers,
+        data.triangulation.reproj_error,
+        data.detections.score,
+        force_in,
+        force_out,
+    )
+    for name in ("frame", "camera", "hand", "joint", "override", "rejected"):
+        np.testing.assert_array_equal(getattr(rows, name), getattr(whole, name))
+    assert window.ransac_inspector.model.rowCount() == len(whole)
     window.undo_action.trigger()
     assert window.document.override(camera, frame, hand, joint) is None
     assert data.triangulation.inliers[c, frame, hand, joint]
