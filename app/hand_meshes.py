@@ -11,8 +11,6 @@ from __future__ import annotations
 import functools
 import os
 from collections import OrderedDict
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -20,6 +18,7 @@ from numpy.typing import NDArray
 
 from pipeline.core.hand_model import HandModel
 from pipeline.core.skeleton import FINGERTIPS, SIDES
+from pipeline.core.torch_threads import one_torch_thread
 from pipeline.data.fit_results import read_mesh_parameters
 
 #: Frames posed together, and how many such chunks are kept (about 7 MB).
@@ -80,7 +79,7 @@ class FittedHandMeshes:
         skinning) tell whether the mesh wears ``joints``.
         """
         worst = 0.0
-        with torch.no_grad(), _one_thread():
+        with torch.no_grad(), one_torch_thread():
             for hand, model in enumerate(self._models):
                 fitted = np.flatnonzero(self._fitted[:, hand])
                 if not len(fitted):
@@ -117,7 +116,7 @@ class FittedHandMeshes:
         frames = slice(chunk * CHUNK_FRAMES, min((chunk + 1) * CHUNK_FRAMES, len(self)))
         count = frames.stop - frames.start
         verts = np.full((count, *self.shape[1:]), np.nan, dtype=np.float32)
-        with torch.no_grad(), _one_thread():
+        with torch.no_grad(), one_torch_thread():
             for hand, model in enumerate(self._models):
                 fitted = np.flatnonzero(self._fitted[frames, hand])
                 if not len(fitted):
@@ -134,23 +133,11 @@ class FittedHandMeshes:
         return verts
 
 
-@contextmanager
-def _one_thread() -> Iterator[None]:
-    """Pose on one thread: these batches are small, and on the GUI thread of a busy two-core
-    machine torch's thread pool made a 32-frame chunk take 230 ms instead of 6-14 ms."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
-
-
 @functools.cache
 def built_in_model(side: str) -> HandModel:
     """The built-in hand model of ``side``, made once per process (about 50 ms): posing only
     reads it. A caller that must not block for long makes each side apart first."""
-    with _one_thread():
+    with one_torch_thread():
         return HandModel(side)
 
 
