@@ -84,6 +84,7 @@ class SessionData(QObject):
         self._keypoints: Keypoints2D | None = None
         self._keypoints_error: str | None = None
         self._detections: TimelineDetections | None = None
+        self._earlier_detections: TimelineDetections | None = None  # before an offset moved
         self._triangulation: TriangulationResult | None = None
         self._triangulation_loaded = False
         self.triangulation_edited = False
@@ -145,6 +146,7 @@ class SessionData(QObject):
             self.warning.emit(line)
         if arrays.keypoints is not None or arrays.keypoints_error is not None:
             self._keypoints, self._keypoints_error = arrays.keypoints, arrays.keypoints_error
+            self._earlier_detections = None  # of the keypoints held before
             same = arrays.offsets == self.document.offsets.camera_offsets
             self._detections = arrays.detections if same else None
         self._triangulation, self._triangulation_loaded = arrays.triangulation, True
@@ -218,6 +220,7 @@ class SessionData(QObject):
 
     def reload_keypoints(self) -> None:
         self._keypoints, self._keypoints_error, self._detections = None, None, None
+        self._earlier_detections = None  # of the keypoints before
         self.detectionsChanged.emit()
 
     @property
@@ -226,7 +229,9 @@ class SessionData(QObject):
         if self._loading is not None:
             return self._detections
         if self._detections is None and self.keypoints is not None:
-            self._detections = common_timeline_detections(self.document.capture, self.keypoints)
+            earlier, self._earlier_detections = self._earlier_detections, None
+            capture = self.document.capture
+            self._detections = common_timeline_detections(capture, self.keypoints, earlier)
         return self._detections
 
     @property
@@ -302,6 +307,8 @@ class SessionData(QObject):
         self.statusChanged.emit()
 
     def _offsets_changed(self) -> None:
+        # Kept to sample again only the cameras whose offset moved.
+        self._earlier_detections = self._detections or self._earlier_detections
         self._detections = None
         self.detectionsChanged.emit()
         self.statusChanged.emit()

@@ -274,11 +274,15 @@ class TimelineDetections:
         ``(C, F, 2, 21)`` confidence in [0, 1]; 0 where nothing was detected.
     uncertainty_px
         ``(C, F, 2, 21)`` extra uncertainty from sampling between video frames (pixels).
+    offsets
+        Camera name -> the sync offset (frames) each camera was sampled with (``None``: not
+        told); lets a later sampling keep the cameras whose offset did not move.
     """
 
     xy: NDArray[np.float64]
     score: NDArray[np.float64]
     uncertainty_px: NDArray[np.float64]
+    offsets: dict[str, float] | None = None
 
     @property
     def frame_count(self) -> int:
@@ -286,21 +290,50 @@ class TimelineDetections:
 
 
 def common_timeline_detections(
-    capture: Capture, keypoints: Mapping[str, CameraKeypoints]
+    capture: Capture,
+    keypoints: Mapping[str, CameraKeypoints],
+    earlier: TimelineDetections | None = None,
 ) -> TimelineDetections:
-    """The session's 2D detections on its common timeline with its current sync offsets."""
+    """The session's 2D detections on its common timeline with its current sync offsets.
+
+    ``earlier``, the same keypoints sampled before with other offsets, gives the cameras whose
+    offset did not move as they are: moving one camera's offset samples that camera alone (a
+    tenth of a ten-minute session's 2.7 s).
+    """
     session, calibration = capture.session, capture.calibration
+    cameras = list(session.cameras)
     frame_count = common_frame_count(session, keypoints)
-    offsets = session.sync.camera_offsets
+    offsets = {camera: float(session.sync.camera_offsets[camera]) for camera in cameras}
+    usable = (
+        earlier is not None
+        and earlier.offsets is not None
+        and earlier.xy.shape[:2] == (len(cameras), frame_count)
+    )
+    moved = [c for c in cameras if not usable or earlier.offsets.get(c) != offsets[c]]
+    if not moved:
+        return earlier
+    chosen = {camera: keypoints[camera] for camera in moved}
     xy, score, source = keypoints_on_common_timeline(
-        keypoints,
-        session.cameras,
+        chosen,
+        moved,
         offsets,
         frame_count,
         image_widths={camera.name: camera.size[0] for camera in calibration},
     )
-    uncertainty = timing_uncertainty_px(keypoints, session.cameras, offsets, source)
-    return TimelineDetections(xy, score, uncertainty)
+    uncertainty = timing_uncertainty_px(chosen, moved, offsets, source)
+    if not usable:
+        return TimelineDetections(xy, score, uncertainty, offsets)
+    rows = [cameras.index(camera) for camera in moved]
+    arrays = []
+    for before, now in (
+        (earlier.xy, xy),
+        (earlier.score, score),
+        (earlier.uncertainty_px, uncertainty),
+    ):
+        kept = np.array(before)  # a copy: the earlier detections stay as they were
+        kept[rows] = now
+        arrays.append(kept)
+    return TimelineDetections(*arrays, offsets)
 
 
 @dataclass(frozen=True)

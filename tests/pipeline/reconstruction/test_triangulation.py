@@ -549,3 +549,28 @@ def test_retriangulating_a_frame_follows_a_new_override(small_synthetic_session)
     overrides.force_in[c, f, h, j] = True
     back = retriangulate_frames(again, detections, capture.calibration, [f], overrides)
     assert back.inliers[c, f, h, j]
+
+
+def test_moving_one_offset_samples_that_camera_again_as_a_whole_sampling_would(
+    small_synthetic_session,
+):
+    from pipeline.data.capture import load_capture
+    from pipeline.data.keypoints2d import load_keypoints2d
+    from pipeline.reconstruction.triangulation import common_timeline_detections
+
+    capture = load_capture(small_synthetic_session)
+    keypoints = load_keypoints2d(capture.session.keypoints2d_path, capture.session.cameras)
+    before = common_timeline_detections(capture, keypoints)
+    assert common_timeline_detections(capture, keypoints, before) is before  # nothing moved
+    kept_xy = before.xy.copy()
+    moved = capture.session.cameras[1]
+    capture.session.sync.camera_offsets[moved] += 0.4
+    patched = common_timeline_detections(capture, keypoints, before)
+    whole = common_timeline_detections(capture, keypoints)
+    for name in ("xy", "score", "uncertainty_px"):
+        np.testing.assert_array_equal(getattr(patched, name), getattr(whole, name))
+    assert (
+        patched.offsets == whole.offsets and patched.offsets[moved] == before.offsets[moved] + 0.4
+    )
+    np.testing.assert_array_equal(before.xy, kept_xy)  # the earlier sampling is left as it was
+    assert not np.array_equal(patched.xy[1], before.xy[1], equal_nan=True)
