@@ -167,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     synthesize.add_argument("score", help="MIDI, MusicXML (.musicxml, .xml, .mxl) or .mscx file")
     synthesize.add_argument("out", help="the result folder to write (new, empty or a result)")
-    synthesize.add_argument("--method", required=True, choices=("retrieval",))
+    synthesize.add_argument("--method", required=True, choices=("retrieval", "diffusion", "both"))
     synthesize.add_argument(
         "--start", type=float, default=0.0, metavar="S", help="section start (s)"
     )
@@ -181,7 +181,32 @@ def build_parser() -> argparse.ArgumentParser:
         help="motion store, or a dataset folder whose store is built once into the cache "
         "(default: the store in resources/motion_store)",
     )
+    synthesize.add_argument(
+        "--checkpoint",
+        metavar="CKPT",
+        help="diffusion prior checkpoint (default: resources/diffusion_prior.pt)",
+    )
+    synthesize.add_argument(
+        "--steps", type=int, default=None, metavar="N", help="DDIM steps of diffusion sampling"
+    )
     synthesize.set_defaults(handler=_synthesize)
+
+    train = commands.add_parser(
+        "train-prior", help="train the diffusion prior (resumes from OUT/checkpoint.pt)"
+    )
+    train.add_argument("data", nargs="+", help="motion stores or FürElise-layout dataset folders")
+    train.add_argument("out", help="the training folder (checkpoint.pt, losses.csv)")
+    train.add_argument("--steps", type=int, default=2000, help="optimisation steps in all")
+    train.add_argument("--batch", type=int, default=32, help="windows per step")
+    train.add_argument("--lr", type=float, default=1e-3, help="learning rate")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument(
+        "--minutes", type=float, default=None, help="stop (saving) after this wall-clock time"
+    )
+    train.add_argument(
+        "--threads", type=int, default=2, help="CPU threads torch may use (default 2)"
+    )
+    train.set_defaults(handler=_train_prior)
 
     store = commands.add_parser(
         "motion-store", help="build the motion store of a dataset folder (for synthesize --data)"
@@ -400,33 +425,52 @@ class _StderrProgress:
 
 def _synthesize(args: argparse.Namespace) -> int:
     from pipeline.core.progress import Progress
+    from pipeline.synthesis.prior import DEFAULT_STEPS
     from pipeline.synthesis.synthesize import resolve_store, synthesize
 
     def note(line: str) -> None:
         print(f"main.py synthesize: {line}", file=sys.stderr)
 
-    store = resolve_store(
-        args.data, progress=Progress(_StderrProgress("motion-store", step=0.1)), note=note
-    )
+    if args.steps is not None and args.steps < 1:
+        raise InputError(None, "--steps must be at least 1")
+    store = checkpoint = None
+    if args.method in ("retrieval", "both"):
+        store = resolve_store(
+            args.data, progress=Progress(_StderrProgress("motion-store", step=0.1)), note=note
+        )
+    if args.method in ("diffusion", "both"):
+        from pipeline.synthesis.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+
+        checkpoint = load_checkpoint(args.checkpoint or DEFAULT_CHECKPOINT)
     report = synthesize(
         args.score,
         args.out,
         store=store,
+        checkpoint=checkpoint,
         method=args.method,
         start_s=args.start,
         seconds=args.seconds,
         seed=args.seed,
+        diffusion_steps=args.steps or DEFAULT_STEPS,
         progress=Progress(_StderrProgress("synthesize", step=0.25)),
     )
     for warning in report.section.warnings:
         note(warning)
-    found = report.retrieval
-    note(
-        f"wrote {report.folder}: {report.frames} frames from {len(found.clips)} "
-        f"clip{'s' * (len(found.clips) != 1)} of "
-        f"{store.hours * 60:.1f} min of motion (mean window distance "
-        f"{float(found.result.distance.mean()):.1f}; search {found.search_s:.2f} s)"
-    )
+    found, generated = report.retrieval, report.diffusion
+    made = []
+    if found is not None:
+        made.append(
+            f"retrieval from {len(found.clips)} clip{'s' * (len(found.clips) != 1)} of "
+            f"{store.hours * 60:.1f} min of motion (mean window distance "
+            f"{float(found.result.distance.mean()):.1f}; search {found.search_s:.2f} s)"
+        )
+    if generated is not None:
+        made.append(
+            f"diffusion in {generated.windows} windows, {generated.steps} DDIM steps on "
+            f"{generated.device} ({generated.sample_s:.1f} s; hand fit {generated.fit_s:.1f} s, "
+            f"{generated.fit.residual_mm:.1f} mm from the samples)"
+        )
+    note(f"wrote {report.folder}: {report.frames} frames; " + "; ".join(made))
     return EXIT_OK
 
 
@@ -439,6 +483,41 @@ def _motion_store(args: argparse.Namespace) -> int:
         f"main.py motion-store: wrote {store.folder}: {len(store.pieces)} pieces, "
         f"{store.hours * 60:.1f} min of motion",
         file=sys.stderr,
+    )
+    return EXIT_OK
+
+
+def _train_prior(args: argparse.Namespace) -> int:
+    import torch
+
+    from pipeline.core.progress import Progress
+    from pipeline.synthesis.synthesize import resolve_store
+    from pipeline.synthesis.training import TrainOptions, train_prior
+
+    def note(line: str) -> None:
+        print(f"main.py train-prior: {line}", file=sys.stderr)
+
+    if args.steps < 1 or args.batch < 1 or args.lr <= 0 or args.threads < 1:
+        raise InputError(None, "--steps, --batch, --lr and --threads must be positive")
+    torch.set_num_threads(args.threads)
+    store_progress = Progress(_StderrProgress("motion-store", step=0.1))
+    stores = [resolve_store(data, progress=store_progress, note=note) for data in args.data]
+    options = TrainOptions(
+        steps=args.steps, batch=args.batch, learning_rate=args.lr, seed=args.seed
+    )
+    report = train_prior(
+        stores,
+        args.out,
+        options=options,
+        minutes=args.minutes,
+        progress=Progress(_StderrProgress("train-prior", step=0.02)),
+        note=note,
+    )
+    val = "n/a" if report.val_loss is None else f"{report.val_loss:.4f}"
+    note(
+        f"wrote {report.folder}: step {report.step} (from {report.resumed_from}), "
+        f"{report.parameters:,} parameters, train loss {report.train_loss:.4f}, "
+        f"validation loss {val}, {report.seconds / 60:.1f} min in all"
     )
     return EXIT_OK
 

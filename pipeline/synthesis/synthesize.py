@@ -1,6 +1,9 @@
 """``main.py synthesize``: a score in, a synthesis result folder out (:mod:`.result`).
 
-Methods so far: ``retrieval`` (:mod:`.retrieval`), whose reference is also the result's motion.
+Methods: ``retrieval`` (:mod:`.retrieval`) and ``diffusion`` (:mod:`.prior`), each writing its
+reference, which is also the result's motion; ``both`` writes both references, the result's
+motion and ``method`` being retrieval's (the contract names one method per result; ``methods``
+lists both).
 
 Which motion store retrieval reads (:func:`resolve_store`):
 
@@ -25,6 +28,14 @@ import numpy as np
 from pipeline.core.errors import InputError
 from pipeline.core.progress import Progress, no_progress
 from pipeline.data.dataset import METADATA_FILE
+from pipeline.synthesis.checkpoint import Checkpoint
+from pipeline.synthesis.handfit import bone_length_spread_mm
+from pipeline.synthesis.prior import (
+    DEFAULT_GUIDANCE,
+    DEFAULT_STEPS,
+    DiffusionReference,
+    diffusion_reference,
+)
 from pipeline.synthesis.result import Reference, check_target, frames_for, write_result
 from pipeline.synthesis.retrieval import BLEND_FRAMES, Retrieval, retrieve
 from pipeline.synthesis.score import Section, score_section
@@ -37,9 +48,16 @@ from pipeline.synthesis.store import (
     open_store,
 )
 
-__all__ = ["DEFAULT_STORE", "METHODS", "SynthesisReport", "resolve_store", "synthesize"]
+__all__ = [
+    "DEFAULT_GUIDANCE",
+    "DEFAULT_STORE",
+    "METHODS",
+    "SynthesisReport",
+    "resolve_store",
+    "synthesize",
+]
 
-METHODS = ("retrieval",)
+METHODS = ("retrieval", "diffusion", "both")
 DEFAULT_STORE = Path(__file__).resolve().parents[2] / "resources" / "motion_store"
 """The store used without ``--data``."""
 
@@ -51,7 +69,8 @@ class SynthesisReport:
     folder: Path
     section: Section
     frames: int
-    retrieval: Retrieval
+    retrieval: Retrieval | None
+    diffusion: DiffusionReference | None
     steps: tuple[tuple[str, float], ...]
 
 
@@ -117,16 +136,19 @@ def synthesize(
     score: str | os.PathLike[str],
     out: str | os.PathLike[str],
     *,
-    store: MotionStore,
+    store: MotionStore | None = None,
+    checkpoint: Checkpoint | None = None,
     method: str = "retrieval",
     start_s: float = 0.0,
     seconds: float | None = None,
     seed: int = 0,
+    diffusion_steps: int = DEFAULT_STEPS,
     progress: Progress | None = None,
 ) -> SynthesisReport:
     """Make motion for a section of ``score`` and write the result folder ``out``.
 
-    ``seed`` is recorded; retrieval is deterministic and does not use it.
+    ``store`` serves retrieval, ``checkpoint`` diffusion (both for ``"both"``). ``seed`` seeds
+    the diffusion's noise; retrieval is deterministic and does not use it.
 
     Raises
     ------
@@ -137,46 +159,128 @@ def synthesize(
     progress = progress or no_progress()
     if method not in METHODS:
         raise InputError(None, f"unknown method {method!r} (this program has {', '.join(METHODS)})")
+    wanted = ("retrieval", "diffusion") if method == "both" else (method,)
+    if "retrieval" in wanted and store is None:
+        raise ValueError("retrieval needs a motion store")
+    if "diffusion" in wanted and checkpoint is None:
+        raise ValueError("diffusion needs a checkpoint")
     check_target(out)  # before the work, not after it
     began = time.perf_counter()
     section = score_section(score, start_s=start_s, seconds=seconds)
     frames = frames_for(section.seconds)
     read_s = time.perf_counter() - began
-    found = retrieve(store, section.notes, frames, progress=progress.part(0.0, 0.9))
+    references: dict[str, Reference] = {}
+    steps: list[tuple[str, float]] = [("read score", read_s)]
+    step_records = [{"name": "read score", "parameters": {"score": str(score)}, "seconds": read_s}]
+    manifest: dict = {}
+    share = 0.9 / len(wanted)
+    found = generated = None
+    if "retrieval" in wanted:
+        found = retrieve(store, section.notes, frames, progress=progress.part(0.0, share))
+        references["retrieval"] = Reference(
+            joints=found.joints, mano=found.mano, extra=_source_extra(store, found)
+        )
+        seconds_taken = found.search_s + found.merge_s
+        steps.append(("retrieval", seconds_taken))
+        step_records.append(_retrieval_step(store, seconds_taken))
+        manifest["retrieval"] = _retrieval_summary(store, found)
+    if "diffusion" in wanted:
+        generated = diffusion_reference(
+            checkpoint,
+            section.notes,
+            frames,
+            seed=seed,
+            steps=diffusion_steps,
+            progress=progress.part(0.9 - share, 0.9),
+        )
+        references["diffusion"] = Reference(
+            joints=generated.fit.joints,
+            mano=generated.fit.mano,
+            extra={"method": "diffusion", "raw_joints": generated.raw_joints},
+        )
+        steps += [("diffusion", generated.sample_s), ("hand fit", generated.fit_s)]
+        step_records += _diffusion_steps(checkpoint, generated, seed)
+        manifest["diffusion"] = _diffusion_summary(checkpoint, generated)
     progress(0.9, "writing the result")
-    reference = Reference(joints=found.joints, mano=found.mano, extra=_source_extra(store, found))
-    steps = (("read score", read_s), ("retrieval", found.search_s + found.merge_s))
+    motion = wanted[0]
     write_result(
         out,
-        method=method,
+        method=motion,
         notes=section.notes,
         sustain=section.sustain,
-        references={"retrieval": reference},
-        motion="retrieval",
+        references=references,
+        motion=motion,
         manifest={
             "start_s": section.start_s,
             "seconds": section.seconds,
             "seed": seed,
             "source_score": str(score),
-            "steps": [
-                {"name": "read score", "parameters": {"score": str(score)}, "seconds": read_s},
-                {
-                    "name": "retrieval",
-                    "parameters": {
-                        "window": WINDOW,
-                        "stride": 1,
-                        "blend_frames": BLEND_FRAMES,
-                        "store": str(store.folder),
-                        "store_fingerprint": store.fingerprint,
-                    },
-                    "seconds": found.search_s + found.merge_s,
-                },
-            ],
-            "retrieval": _retrieval_summary(store, found),
+            "methods": list(wanted),
+            "steps": step_records,
+            **manifest,
         },
     )
     progress(1.0, "written")
-    return SynthesisReport(Path(out), section, frames, found, steps)
+    return SynthesisReport(Path(out), section, frames, found, generated, tuple(steps))
+
+
+def _retrieval_step(store: MotionStore, seconds: float) -> dict:
+    return {
+        "name": "retrieval",
+        "parameters": {
+            "window": WINDOW,
+            "stride": 1,
+            "blend_frames": BLEND_FRAMES,
+            "store": str(store.folder),
+            "store_fingerprint": store.fingerprint,
+        },
+        "seconds": seconds,
+    }
+
+
+def _diffusion_steps(checkpoint: Checkpoint, generated: DiffusionReference, seed: int) -> list:
+    return [
+        {
+            "name": "diffusion",
+            "parameters": {
+                "checkpoint": str(checkpoint.path),
+                "checkpoint_step": checkpoint.step,
+                "ddim_steps": generated.steps,
+                "guidance": generated.guidance,
+                "windows": generated.windows,
+                "seed": seed,
+                "device": generated.device,
+            },
+            "seconds": generated.sample_s,
+        },
+        {
+            "name": "hand fit",
+            "parameters": {"shape": "the checkpoint's, fixed", "model": "built-in hand model"},
+            "seconds": generated.fit_s,
+        },
+    ]
+
+
+def _diffusion_summary(checkpoint: Checkpoint, generated: DiffusionReference) -> dict:
+    return {
+        "checkpoint": {
+            "path": str(checkpoint.path),
+            "step": checkpoint.step,
+            "config": checkpoint.model.config.as_dict(),
+            "trained_on": checkpoint.training.get("data"),
+            "minutes_of_motion": checkpoint.training.get("minutes_of_motion"),
+        },
+        "windows": generated.windows,
+        "ddim_steps": generated.steps,
+        "guidance": generated.guidance,
+        "sample_seconds": round(generated.sample_s, 3),
+        "fit_seconds": round(generated.fit_s, 3),
+        "fit_residual_mm": round(generated.fit.residual_mm, 2),
+        "bone_length_spread_mm": {
+            "sampled": round(bone_length_spread_mm(generated.raw_joints), 3),
+            "fitted": round(bone_length_spread_mm(generated.fit.joints), 3),
+        },
+    }
 
 
 def _source_extra(store: MotionStore, found: Retrieval) -> dict:
