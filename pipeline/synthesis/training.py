@@ -217,6 +217,8 @@ def train_prior(
     if path.exists():
         saved = load_checkpoint(path)
         model, step = saved.model, saved.step
+        if saved.training.get("fingerprints") != [s.fingerprint for s in stores]:
+            raise InputError(path, "was trained on other data: give the same DATA to resume")
         recorded = saved.training.get("options", {})
         options = TrainOptions(**{**recorded, "steps": options.steps})
         optimizer = torch.optim.AdamW(model.parameters(), lr=options.learning_rate)

@@ -210,3 +210,8 @@ def test_synthesize_both_writes_each_reference_and_evaluate_scores_them(
     report = evaluate_synthesis(out, ik=False)
     assert set(report["references"]) == {"retrieval", "diffusion"}
     assert 0.0 <= report["references"]["diffusion"]["f1"] <= 1.0
+
+
+def test_resuming_with_other_data_is_refused(store, trained):
+    with pytest.raises(InputError, match="other data"):
+        train_prior([store, store], trained.parent, options=OPTIONS, config=TINY)
