@@ -85,6 +85,7 @@ class SessionData(QObject):
         self._keypoints_error: str | None = None
         self._detections: TimelineDetections | None = None
         self._earlier_detections: TimelineDetections | None = None  # before an offset moved
+        self._common_frames: int | None = None  # the reference camera's, once told
         self._triangulation: TriangulationResult | None = None
         self._triangulation_loaded = False
         self.triangulation_edited = False
@@ -147,6 +148,7 @@ class SessionData(QObject):
         if arrays.keypoints is not None or arrays.keypoints_error is not None:
             self._keypoints, self._keypoints_error = arrays.keypoints, arrays.keypoints_error
             self._earlier_detections = None  # of the keypoints held before
+            self._common_frames = None
             same = arrays.offsets == self.document.offsets.camera_offsets
             self._detections = arrays.detections if same else None
         self._triangulation, self._triangulation_loaded = arrays.triangulation, True
@@ -220,6 +222,7 @@ class SessionData(QObject):
 
     def reload_keypoints(self) -> None:
         self._keypoints, self._keypoints_error, self._detections = None, None, None
+        self._common_frames = None
         self._earlier_detections = None  # of the keypoints before
         self.detectionsChanged.emit()
 
@@ -236,10 +239,15 @@ class SessionData(QObject):
 
     @property
     def frame_count(self) -> int:
-        """Frames of the common timeline (0 when nothing tells); while loading, from the
-        reference camera's video or keypoints without reading them."""
-        if self._loading is not None and self._detections is None:
-            return self._quick_frame_count()
+        """Frames of the common timeline (0 when nothing tells): the reference camera's, so
+        told without sampling the detections again after an offset moved (from its video or
+        its keypoints' array header while they are not sampled)."""
+        if self._detections is not None:
+            return self._detections.frame_count
+        if self._keypoints is not None or self._loading is not None:
+            if self._common_frames is None:
+                self._common_frames = self._quick_frame_count()
+            return self._common_frames
         if self.detections is not None:
             return self.detections.frame_count
         motion = self.motion
@@ -373,11 +381,15 @@ class SessionData(QObject):
         return motion
 
     def _quick_frame_count(self) -> int:
-        """The reference camera's frames, from its video or its keypoints' array header."""
-        from pipeline.data.keypoints2d import common_frame_count_quick
+        """The reference camera's frames, from its video or its keypoints (held, or their
+        array header)."""
+        from pipeline.data.keypoints2d import common_frame_count, common_frame_count_quick
 
+        session = self.document.session
         try:
-            return common_frame_count_quick(self.document.session)
+            if self._keypoints is not None:
+                return common_frame_count(session, self._keypoints)
+            return common_frame_count_quick(session)
         except InputError:
             return 0
 
