@@ -7,7 +7,8 @@ window exists: the gaps between its ticks are how long the window could not answ
 - the time to the window on screen with the cameras' grid and the timeline (notes drawn);
 - the time until every view has its data (detections, triangulation, motion, fingering);
 - the longest GUI-thread gap after the window is on screen, and its 99th percentile;
-- the same while a stage's results arrive (the Filter stage forced, as the menu runs it).
+- the same while a stage's results arrive (the Filter stage forced, as the menu runs it), and
+  while a camera's sync offset is nudged three times.
 
     scripts/with_display.sh .venv/bin/python benchmarks/bench_open.py [SESSION] [--minutes M]
 
@@ -226,6 +227,17 @@ def measure(application, folder: Path, scratch: Path, trace: bool = False) -> No
     gaps = meter.stop()
     print(f"the Filter stage forced: {took:.1f} s")
     _print_gaps("GUI thread while it ran and its results arrived", gaps)
+    if trace:
+        meter.blame()
+
+    meter.start()
+    camera = window.document.cameras[-1]
+    for _nudge in range(3):  # as the sync panel's +1 button does, three times
+        offset = window.document.offsets.camera_offsets[camera] + 1.0
+        window.document.set_camera_offset(camera, offset)
+        wait_until(application, lambda: False, 0.3)
+    gaps = meter.stop()
+    _print_gaps("GUI thread while an offset was nudged three times", gaps)
     if trace:
         meter.blame()
     window.document.undo_stack.setClean()
