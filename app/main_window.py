@@ -690,18 +690,16 @@ class MainWindow(QMainWindow):
         self._fingering_timer.start()
 
     def _triangulation_changed(self, frames) -> None:
-        """Show a new triangulation (``frames`` ``None``) in steps a few milliseconds apart, or
-        the edit of some frames at once."""
+        """Show a new triangulation (``frames`` ``None``) or the edit of some of its frames, in
+        steps a few milliseconds apart (each a pass over a long session's detections)."""
         if self.document is None or self.data is None:
             return  # a read that ended after its session closed
         data, result = self.data, self.data.triangulation
         steps = [self._show_rejected_rows, self._show_rejection_figures]
-        if frames is not None or result is not None:
-            steps.append(lambda: self.show_frame(self.playback.frame))
         if frames is not None:
-            for step in steps:
-                step()
-            return
+            steps.insert(0, lambda: self.show_frame(self.playback.frame))  # the edit, seen first
+        elif result is not None:
+            steps.append(lambda: self.show_frame(self.playback.frame))
         self._run_spaced(steps, lambda: self.data is data and data.triangulation is result)
 
     def _show_rejected_rows(self) -> None:

@@ -8,7 +8,7 @@ window exists: the gaps between its ticks are how long the window could not answ
 - the time until every view has its data (detections, triangulation, motion, fingering);
 - the longest GUI-thread gap after the window is on screen, and its 99th percentile;
 - the same while a stage's results arrive (the Filter stage forced, as the menu runs it), and
-  while a camera's sync offset is nudged three times.
+  while a camera's sync offset is nudged three times, and while three detections are forced out.
 
     scripts/with_display.sh .venv/bin/python benchmarks/bench_open.py [SESSION] [--minutes M]
 
@@ -238,6 +238,15 @@ def measure(application, folder: Path, scratch: Path, trace: bool = False) -> No
         wait_until(application, lambda: False, 0.3)
     gaps = meter.stop()
     _print_gaps("GUI thread while an offset was nudged three times", gaps)
+    if trace:
+        meter.blame()
+
+    meter.start()
+    for frame in (100, 101, 102):  # as the camera view's context menu does
+        window.document.set_override(camera, frame, 1, 8, "out")
+        wait_until(application, lambda: False, 0.3)
+    gaps = meter.stop()
+    _print_gaps("GUI thread while three detections were forced out", gaps)
     if trace:
         meter.blame()
     window.document.undo_stack.setClean()

@@ -187,7 +187,7 @@ def test_an_offset_edit_is_undoable_and_makes_triangulation_stale(window_on, pro
     assert window.sync_panel.camera_offset("cam2") == 1.5
 
 
-def test_forcing_a_detection_out_retriangulates_its_frame(window_on, processed_copy):
+def test_forcing_a_detection_out_retriangulates_its_frame(window_on, qtbot, processed_copy):
     window = window_on(processed_copy)
     data = window.data
     frame = 30
@@ -200,6 +200,7 @@ def test_forcing_a_detection_out_retriangulates_its_frame(window_on, processed_c
     assert not data.triangulation.inliers[c, frame, hand, joint]
     assert not np.array_equal(data.triangulation.xyz[frame, hand, joint], before)
     # The inspector's list had only the edited frame listed again: it equals a whole new list.
+    wait_loaded(qtbot, window)  # the views take the edit in steps
     rows = window.ransac_inspector.model.rows
     force_in, force_out = window.document.override_masks(data.detections.frame_count)
     whole = list_detections(
