@@ -121,15 +121,17 @@ class DetectionRows:
         the detections themselves, and so the per-camera counts, are the same.
         """
         frames = np.asarray(frames, dtype=np.intp)
-        keep = ~np.isin(self.frame, frames)
+        edited = np.zeros(self.frame_count, dtype=bool)
+        edited[frames] = True
+        keep = ~edited[self.frame]
         moved = dataclasses.replace(new, frame=frames[new.frame])
-        # Canonical order is frame-major: a stable sort by frame keeps the rest of the order.
-        merged = {
-            name: np.concatenate([getattr(self, name)[keep], getattr(moved, name)])
+        # Canonical order is frame-major and the kept rows hold none of these frames: each new
+        # row goes in before the first kept row of a later frame (linear, no sort).
+        at = np.searchsorted(self.frame[keep], moved.frame, side="left")
+        columns = {
+            name: np.insert(getattr(self, name)[keep], at, getattr(moved, name))
             for name in _COLUMNS
         }
-        order = np.argsort(merged["frame"], kind="stable")
-        columns = {name: column[order] for name, column in merged.items()}
         return DetectionRows(**columns, detected=self.detected, frame_count=self.frame_count)
 
 
