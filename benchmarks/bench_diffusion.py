@@ -8,7 +8,8 @@ The condition is the eq.-3 roll of the first ``--seconds`` of ``--score`` from i
 denoised with and without its condition for the guidance: batches of 40). Printed, one line each:
 the model (parameters, the checkpoint's bytes), the sampling wall time (best and median of
 ``--repeats``; :func:`pipeline.synthesis.diffusion.sample_features`) on ``--threads`` torch
-threads, and the hand fit's time (:func:`pipeline.synthesis.handfit.fit_hands`, once).
+threads with its CPU time (what the work costs when other jobs share the cores), and the hand
+fit's time (:func:`pipeline.synthesis.handfit.fit_hands`, once).
 """
 
 from __future__ import annotations
@@ -63,22 +64,26 @@ def main() -> None:
         f"{window_count(frames)} windows, {args.steps} DDIM steps, guidance batch "
         f"{2 * window_count(frames)}, {args.device}, {args.threads} torch threads"
     )
-    times = []
+    times, cpu = [], []
     for _ in range(args.repeats):
-        began = time.perf_counter()
+        began, began_cpu = time.perf_counter(), time.process_time()
         features = sample_features(model, roll, frames, steps=args.steps, seed=0)
         if args.device == "cuda":
             torch.cuda.synchronize()
         times.append(time.perf_counter() - began)
+        cpu.append(time.process_time() - began_cpu)
+    # CPU seconds say what the work costs when other jobs share the cores (wall time does not).
     print(
         f"sampling: best {min(times):.2f} s, median {float(np.median(times)):.2f} s "
-        f"({min(times) / args.seconds:.2f} s per second of music)"
+        f"({min(times) / args.seconds:.2f} s per second of music); CPU time best "
+        f"{min(cpu):.2f} s"
     )
     raw = features_to_joints(features).numpy()
-    began = time.perf_counter()
+    began, began_cpu = time.perf_counter(), time.process_time()
     fit = fit_hands(raw, model.shape.cpu().numpy())
     print(
-        f"hand fit: {time.perf_counter() - began:.2f} s, {fit.residual_mm:.1f} mm from the "
+        f"hand fit: {time.perf_counter() - began:.2f} s (CPU {time.process_time() - began_cpu:.2f}"
+        f" s), {fit.residual_mm:.1f} mm from the "
         f"samples; bone length spread {bone_length_spread_mm(raw):.2f} mm sampled, "
         f"{bone_length_spread_mm(fit.joints):.3f} mm fitted"
     )
