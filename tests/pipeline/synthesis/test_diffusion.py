@@ -215,3 +215,21 @@ def test_synthesize_both_writes_each_reference_and_evaluate_scores_them(
 def test_resuming_with_other_data_is_refused(store, trained):
     with pytest.raises(InputError, match="other data"):
         train_prior([store, store], trained.parent, options=OPTIONS, config=TINY)
+
+
+def test_train_prior_from_the_command_line(store, trained, tmp_path, capsys):
+    threads = torch.get_num_threads()
+    out = tmp_path / "cli"
+    try:
+        code = main.main(
+            ["train-prior", str(store.folder), str(out), "--steps", "1", "--batch", "2",
+             "--threads", "1"]
+        )  # fmt: skip
+        assert code == 0, capsys.readouterr().err
+        assert "step 1 (from 0)" in capsys.readouterr().err
+        assert load_checkpoint(out / CHECKPOINT_FILE).model.config == PriorConfig()
+        (out / CHECKPOINT_FILE).write_bytes(trained.read_bytes()[:1000])
+        code = main.main(["train-prior", str(store.folder), str(out), "--steps", "2"])
+        assert code == 2 and "truncated" in _one_line(capsys)
+    finally:
+        torch.set_num_threads(threads)
