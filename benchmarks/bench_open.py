@@ -241,6 +241,7 @@ def measure(application, folder: Path, scratch: Path, trace: bool = False) -> No
     if trace:
         meter.blame()
 
+    wait_until(application, lambda: False, 2.0)  # a user's pause before the next kind of edit
     meter.start()
     for frame in (100, 101, 102):  # as the camera view's context menu does
         window.document.set_override(camera, frame, 1, 8, "out")

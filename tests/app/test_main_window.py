@@ -637,3 +637,19 @@ def test_the_command_line_is_refused_while_the_app_holds_a_session(window_on, pr
     assert "is being written by the app" in result.stderr
     window.close()  # closing the session frees it
     assert run_main("process", str(processed_copy), "--stages", "filter").returncode == 0
+
+
+def test_offset_nudges_sample_the_detections_again_ahead_on_a_thread(window_on, processed_copy):
+    from pipeline.reconstruction.triangulation import common_timeline_detections
+
+    window = window_on(processed_copy)
+    data, document = window.data, window.document
+    camera = document.cameras[1]
+    for _nudge in range(2):  # the second nudge outdates the first one's sampling
+        document.set_camera_offset(camera, document.offsets.camera_offsets[camera] + 0.5)
+    assert data._resampling is not None and data._detections is None  # under way, not done here
+    got = data.detections
+    expected = common_timeline_detections(document.capture, data.keypoints)
+    assert got.offsets == expected.offsets and got.offsets[camera] == expected.offsets[camera]
+    for name in ("xy", "score", "uncertainty_px"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
