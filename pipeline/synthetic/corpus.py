@@ -35,7 +35,6 @@ so that a cancelled or failed run leaves nothing half written.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import multiprocessing
@@ -62,6 +61,7 @@ from pipeline.core.midi import Notes, Pedal, cut_window, piano_roll, read_midi, 
 from pipeline.core.progress import Progress, no_progress
 from pipeline.core.rotations import matrix_to_axis_angle
 from pipeline.core.skeleton import SIDES
+from pipeline.core.torch_threads import one_torch_thread
 from pipeline.data.dataset import (
     FPS,
     METADATA_FILE,
@@ -586,18 +586,6 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-@contextlib.contextmanager
-def _one_torch_thread() -> Iterator[None]:
-    """One torch thread here for the block: the solver's many small batched operations gain
-    little from threads, and threads waiting on each other on a busy machine lose a lot."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
-
-
 @dataclass(frozen=True, eq=False)
 class _Window:
     """One window's solver input (a slice of a :class:`Plan`) and the keys its notes hold."""
@@ -878,7 +866,7 @@ def perform_score(
     windows = _windows(job.frames, round(solver.window_s * FPS), round(solver.overlap_s * FPS))
     held = piano_roll(plan.notes, FPS, job.frames)
     parts = []
-    with _one_torch_thread():
+    with one_torch_thread():
         for start, end in windows:
             part = slice(start, end)
             window = _window(plan, part, job.betas, held)
@@ -968,7 +956,7 @@ def write_corpus(
     os.umask(umask)
     os.chmod(temporary, 0o777 & ~umask)  # mkdtemp makes it private
     try:
-        with _one_torch_thread():
+        with one_torch_thread():
             performer = _Performer(temporary, jobs, workers, solver, str(device), progress)
             reports = performer.run()
         progress(1.0 - _WRITE_FRACTION, "writing metadata")
