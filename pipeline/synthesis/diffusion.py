@@ -51,8 +51,12 @@ __all__ = [
     "PriorConfig",
     "Schedule",
     "features_to_joints",
+    "join_windows",
     "joints_to_features",
+    "parameter_count",
+    "roll_windows",
     "sample_features",
+    "tie_overlaps",
     "window_count",
 ]
 
@@ -260,6 +264,7 @@ class Denoiser(nn.Module):
 
 
 def parameter_count(model: nn.Module) -> int:
+    """Trainable and fixed parameters of ``model`` (buffers not counted)."""
     return sum(p.numel() for p in model.parameters())
 
 

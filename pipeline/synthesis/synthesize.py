@@ -31,7 +31,6 @@ from pipeline.data.dataset import METADATA_FILE
 from pipeline.synthesis.checkpoint import Checkpoint
 from pipeline.synthesis.handfit import bone_length_spread_mm
 from pipeline.synthesis.prior import (
-    DEFAULT_GUIDANCE,
     DEFAULT_STEPS,
     DiffusionReference,
     diffusion_reference,
@@ -49,7 +48,6 @@ from pipeline.synthesis.store import (
 )
 
 __all__ = [
-    "DEFAULT_GUIDANCE",
     "DEFAULT_STORE",
     "METHODS",
     "SynthesisReport",
