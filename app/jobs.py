@@ -446,4 +446,7 @@ class JobRunner(QObject):
         if job is None:
             return
         self.finished.emit(job.name, status, message)
-        job.deleteLater()
+        if job.running:  # a worker thread still to emit its last signal: not deleted under it
+            job.ended.connect(job.deleteLater)
+        else:
+            job.deleteLater()
