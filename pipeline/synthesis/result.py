@@ -42,6 +42,7 @@ from pipeline.data.dataset import (
     read_piece,
     write_piece,
 )
+from pipeline.synthesis.manifest import read_manifest
 
 __all__ = [
     "FORMAT",
@@ -177,16 +178,7 @@ def read_result(folder: str | os.PathLike[str]) -> SynthesisResult:
     """
     folder = Path(folder)
     path = folder / RESULT_FILE
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(folder, f"not a synthesis result (no {RESULT_FILE})") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(path, f"not readable JSON ({error})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise InputError(path, f"not a synthesis result (format is not {FORMAT!r})")
-    if manifest.get("version") != VERSION:
-        raise InputError(path, f"version {manifest.get('version')!r}, this program reads {VERSION}")
+    manifest = read_manifest(folder, RESULT_FILE, "synthesis result", FORMAT, VERSION)
     names = manifest.get("reference", [])
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise InputError(path, "'reference' must be a list of names")

@@ -60,6 +60,7 @@ from pipeline.data.dataset import (
     read_dataset,
     read_metadata,
 )
+from pipeline.synthesis.manifest import read_manifest
 from pipeline.synthesis.search import FrameIndex, build_frame_index, pack_roll
 
 __all__ = [
@@ -441,18 +442,7 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
     path = folder / STORE_FILE
     if not folder.is_dir():
         raise InputError(folder, "no such folder")
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(folder, f"not a motion store (no {STORE_FILE})") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(path, f"not readable JSON ({error})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise InputError(path, f"not a motion store (format is not {FORMAT!r})")
-    if manifest.get("version") != VERSION:
-        raise InputError(
-            path, f"store version {manifest.get('version')!r}, this program reads {VERSION}"
-        )
+    manifest = read_manifest(folder, STORE_FILE, "motion store", FORMAT, VERSION)
     for key in ("frames", "source", "fingerprint", "pieces", "arrays"):
         if key not in manifest:
             raise InputError(path, f"lacks {key!r}")

@@ -101,7 +101,7 @@ def _damage_json(folder):
         (_damage_flip, "bytes changed"),
         (_damage_remove, "missing"),
         (_damage_version, "version 99"),
-        (_damage_json, "not readable JSON"),
+        (_damage_json, "not valid JSON"),
     ],
 )
 def test_a_damaged_store_is_refused_in_one_line(store_folder, tmp_path, damage, words):

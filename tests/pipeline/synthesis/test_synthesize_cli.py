@@ -167,7 +167,7 @@ def test_bad_input_gives_one_line_and_exit_2(store, tmp_path, capsys):
     assert "no note" in _one_line_exit_2(capsys, late)
     assert "--seconds" in _one_line_exit_2(capsys, [*late[:-2], "--seconds", "-1"])
     (not_store / "synthesis.json").write_text("{")
-    assert "not readable JSON" in _one_line_exit_2(capsys, ["evaluate", str(not_store)])
+    assert "not valid JSON" in _one_line_exit_2(capsys, ["evaluate", str(not_store)])
 
 
 def test_the_shipped_store_serves_without_data(tmp_path, capsys):
