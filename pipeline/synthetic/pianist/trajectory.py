@@ -12,7 +12,10 @@ construction:
   vertically onto the key's target point.
 
 A finger that has no note for a while returns to its place in the hand (the hand's lateral
-position plus the finger's natural offset), hovering.
+position plus the finger's natural offset), hovering. So does a finger between two quick notes
+when the hand leaps away and back in between (its place in the hand then lies beyond
+``TouchParams.follow_keys`` of both keys): it travels with the hand, as a pianist's idle fingers
+do, instead of reaching for a key two octaves from the others.
 """
 
 from __future__ import annotations
@@ -46,6 +49,8 @@ class TouchParams:
     idle_s: float = 0.25
     precise_s: float = 0.025
     rest_step_s: float = 0.05
+    follow_keys: float = 1.5
+    follow_step_s: float = 0.02
     hand_lead_s: float = 0.06
     hand_smooth_s: float = 0.05
     finger_spacing: float = 0.0235
@@ -183,6 +188,8 @@ def _finger_keyframes(onset_s, offset_s, key, velocity, times_s, rest, touch, ge
         )
         if stroke[0][0] - busy_until > touch.idle_s:
             frames += _rest_frames(busy_until, stroke[0][0], times_s, rest, touch)
+        elif i > 0:
+            frames += _travel_frames(frames[-1], stroke[0], times_s, rest, touch)
         frames += stroke
         busy_until = stroke[-1][0]
     frames += _rest_frames(busy_until, np.inf, times_s, rest, touch)
@@ -233,6 +240,37 @@ def _rest_frames(start, end, times_s, rest, touch: TouchParams):
     sample_t = np.arange(lo, hi + 1e-9, touch.rest_step_s)
     positions = np.stack([np.interp(sample_t, times_s, rest[:, k]) for k in range(3)], axis=-1)
     return [(float(t), *map(float, p)) for t, p in zip(sample_t, positions, strict=True)]
+
+
+def _travel_frames(last, first, times_s, rest, touch: TouchParams):
+    """Keyframes carrying an idle finger with its hand between two quick strokes.
+
+    ``last`` is the previous stroke's last keyframe and ``first`` the next one's first, each
+    ``(t, x, y, z)`` (seconds, metres). When the hand leaps away in between (the finger's place
+    in the hand, ``rest`` (F, 3) metres on ``times_s``, lies farther than
+    ``TouchParams.follow_keys`` white keys from both keys at some frame), the finger keeps its
+    lateral offset from that place, going over from the offset it leaves with to the one it
+    arrives with, one keyframe every ``follow_step_s``; its depth and height go straight from
+    one keyframe to the other (both clear of the keys). None otherwise: the finger keeps to
+    its keys.
+    """
+    start, end = last[0], first[0]
+    inside = (times_s > start) & (times_s < end)
+    if not np.any(inside):
+        return []
+    place = rest[inside, 0]
+    away = np.minimum(np.abs(place - last[1]), np.abs(place - first[1]))
+    if np.max(away) <= touch.follow_keys * touch.finger_spacing:
+        return []
+    step = min(touch.follow_step_s, (end - start) / 3)
+    t = np.arange(start + step, end - step / 2, step)
+    share = (t - start) / (end - start)
+    hand_x = np.interp(np.concatenate([[start, end], t]), times_s, rest[:, 0])
+    offset = (1 - share) * (last[1] - hand_x[0]) + share * (first[1] - hand_x[1])
+    x = hand_x[2:] + offset
+    y = (1 - share) * last[2] + share * first[2]
+    z = (1 - share) * last[3] + share * first[3]
+    return [tuple(map(float, row)) for row in zip(t, x, y, z, strict=True)]
 
 
 def _drop_duplicate_times(frames: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -165,3 +165,42 @@ def test_a_major_triad_with_its_third_on_a_black_key_takes_thumb_middle_little(t
         hand_scale=hand_scale,
     )  # fmt: skip
     assert fingers.tolist() == [1, 3, 5]
+
+
+def _leap_targets(pitches, fingers, onsets, length=0.08):
+    """Right-hand targets at 59.94 fps for single notes (MIDI pitches) with the given fingers."""
+    notes = Notes(onsets, np.asarray(onsets) + length, pitches, [80] * len(pitches))
+    times = np.arange(120) / 59.94
+    return notes, hand_targets(
+        times,
+        notes.onset_s,
+        notes.offset_s,
+        notes.key.astype(np.int64),
+        notes.velocity.astype(np.float64),
+        np.asarray(fingers),
+        hand=1,
+    )
+
+
+def test_an_idle_finger_travels_with_its_hand_in_a_leap():
+    # The thumb plays C4, the little finger C6 two octaves up, the thumb C4 again: in between,
+    # the thumb goes with the hand instead of reaching back for C4 from two octaves away.
+    _, targets = _leap_targets([60, 84, 60], [1, 5, 1], [0.5, 0.72, 0.94])
+    c4, c6 = GRAND.key_center_x[[60 - 21, 84 - 21]]
+    thumb = targets.tips[round(0.76 * 59.94), 0, 0]
+    assert thumb - c4 > 0.1  # before, it stayed over C4, 0.33 m from the little finger's C6
+    assert c6 - thumb < 0.23
+    # It goes no faster than the hand and never presses a key on the way.
+    speed = np.abs(np.diff(targets.tips[:, 0, 0])) * 59.94
+    assert speed.max() < 2.5
+    gap = slice(round(0.62 * 59.94), round(0.9 * 59.94))
+    assert not pressed_keys(targets.tips[gap, :1]).any()
+
+
+def test_a_finger_keeps_to_its_keys_when_the_hand_stays():
+    # The thumb's C4 and D4 with the index finger's E4 between: the hand does not leave, so
+    # the thumb's target stays between its two keys.
+    _, targets = _leap_targets([60, 64, 62], [1, 2, 1], [0.5, 0.72, 0.94])
+    x = GRAND.key_center_x[[60 - 21, 62 - 21]]
+    gap = targets.tips[round(0.62 * 59.94) : round(0.9 * 59.94), 0, 0]
+    assert np.all((gap >= x[0] - 1e-6) & (gap <= x[1] + 1e-6))
