@@ -1,5 +1,8 @@
 """The detect stage: 2D hand keypoints from a session's videos with an ONNX model.
 
+Without a model it runs the built-in one, MediaPipe Hands on onnxruntime
+(:mod:`pipeline.reconstruction.mediapipe_hands`).
+
 Writes the contract's ``keypoints2d.npz`` (``c/xy`` (F_c, 2, 21, 2) px, ``c/score`` (F_c, 2, 21);
 NaN xy and score 0 where nothing was detected). docs/detection.md holds the full model contract;
 in short:
@@ -1038,7 +1041,7 @@ def _check_start(
 
 def run_detection(
     capture: Capture,
-    model_path: str | os.PathLike[str],
+    model_path: str | os.PathLike[str] | None = None,
     *,
     detector_path: str | os.PathLike[str] | None = None,
     cameras: Sequence[str] | None = None,
@@ -1056,6 +1059,8 @@ def run_detection(
         The loaded session (:func:`pipeline.data.capture.load_capture`).
     model_path, detector_path
         The keypoint model and, for a crop model, an optional whole-frame detector.
+        ``model_path=None``: the built-in MediaPipe Hands detector
+        (:mod:`pipeline.reconstruction.mediapipe_hands`), which brings its own palm detector.
     cameras
         The cameras to detect in (default: all of the session's). Each needs a video whose
         frame size matches its calibration.
@@ -1081,6 +1086,8 @@ def run_detection(
     session = capture.session
     names = list(session.cameras if cameras is None else cameras)
     videos = _checked_videos(capture, names)
+    if model_path is None:
+        return _run_builtin(videos, detector_path, device, progress)
     model = load_keypoint_model(model_path, device=device)
     detector = None if detector_path is None else load_keypoint_model(detector_path, device=device)
     boxes = dict(initial_boxes or {})
@@ -1096,6 +1103,29 @@ def run_detection(
             options=options,
             progress=part,
         )
+    progress(1.0, "hands detected")
+    return results
+
+
+def _run_builtin(
+    videos: Mapping[str, Path],
+    detector_path: str | os.PathLike[str] | None,
+    device: str | None,
+    progress: Progress,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """:func:`run_detection` with the built-in detector, camera by camera."""
+    # imported here: mediapipe_hands builds on this module
+    from pipeline.reconstruction.mediapipe_hands import MediaPipeHands, detect_video_mediapipe
+
+    if detector_path is not None:
+        raise InputError(
+            Path(detector_path), "a detector goes with --model: the built-in model has its own"
+        )
+    detector = MediaPipeHands(device=device)
+    results = {}
+    for i, (name, video) in enumerate(videos.items()):
+        part = progress.part(i / len(videos), (i + 1) / len(videos))
+        results[name] = detect_video_mediapipe(video, detector, progress=part)
     progress(1.0, "hands detected")
     return results
 
