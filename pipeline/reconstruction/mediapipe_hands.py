@@ -415,7 +415,8 @@ class MediaPipeHands:
             model if isinstance(model, KeypointModel) else load_keypoint_model(model, device=device)
         )
         self._check_landmark_model()
-        self.palm_session = _open_palm_session(Path(palm_model or PALM_MODEL), device)
+        self.landmark_model.session = _open_session(self.landmark_model.path, device)
+        self.palm_session = _open_session(Path(palm_model or PALM_MODEL), device)
         self.static_image_mode = static_image_mode
         self.min_detection_confidence = min_detection_confidence
         self.min_tracking_confidence = min_tracking_confidence
@@ -513,11 +514,18 @@ def project_landmarks(raw: np.ndarray, rect: np.ndarray, padding: np.ndarray) ->
     )
 
 
-def _open_palm_session(path: Path, device: str | None) -> ort.InferenceSession:
+def _open_session(path: Path, device: str | None) -> ort.InferenceSession:
+    """An onnxruntime session for one of the two models, its threads not spinning.
+
+    Two small models run one after the other, a few milliseconds each: onnxruntime's worker
+    threads spin between runs by default, which on a busy machine slows the other work and then
+    the models themselves (the palm model on 2 loaded cores: 168 ms a run spinning, 71 ms not).
+    """
     if not path.is_file():
-        raise InputError(path, "no such palm model (scripts/convert_mediapipe_hands.py makes it)")
+        raise InputError(path, "no such model (scripts/convert_mediapipe_hands.py makes it)")
     options = ort.SessionOptions()
     options.log_severity_level = 3  # errors only
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), options, providers=execution_providers(device))
     except InputError:
