@@ -16,10 +16,11 @@ what MediaPipe's own runtime gives (docs/detection.md, "The built-in detector"):
 3. **Landmarks** in that rotated square, sampled into 224 x 224 (edge pixels repeated): 21
    landmarks, a hand-presence score and a handedness score.
 4. **Tracking**: the next frame's region comes from this frame's landmarks (12 of them: the
-   wrist, the thumb's base and every finger's MCP and PIP), squared and scaled by 2.0, shifted by
-   0.1 of its height. Palm detection runs only while fewer than two hands are tracked (a hand
-   whose presence falls below ``min_tracking_confidence`` is lost, and looked for again); palm
-   regions that overlap a tracked region (IoU > 0.5) give way to it.
+   wrist, the thumb's CMC, MCP and IP, each finger's MCP and PIP), aligned with wrist -> MCPs,
+   squared and scaled by 2.0, shifted by 0.1 of its height. Palm detection runs only while
+   fewer than two hands are tracked (a hand whose presence falls below
+   ``min_tracking_confidence`` is lost, and looked for again); palm regions that overlap a
+   tracked region (IoU > 0.5) give way to it.
 
 MediaPipe works in normalized image coordinates (``x * W`` is OpenCV's pixel coordinate, as its
 crops are made with ``cv2.warpPerspective``). The output follows the contract and the project's
@@ -83,6 +84,8 @@ HANDEDNESS_LABELS = ("Left", "Right")
 #: MediaPipe's label -> the contract's hand index (its labels are those of a mirrored image).
 HAND_OF_LABEL = {"Left": 1, "Right": 0}
 FLT_MIN = float(np.finfo(np.float32).tiny)
+#: Frames between progress reports of :func:`detect_video_mediapipe`.
+PROGRESS_EVERY = 16
 # -- OpenCV's fixed-point bilinear sampling (see warp_crop): positions in 1/32 pixel ----------
 WARP_BITS = 5
 WARP_TAB = 1 << WARP_BITS
@@ -409,13 +412,13 @@ class MediaPipeHands:
         min_detection_confidence: float = DEFAULT_MIN_DETECTION_CONFIDENCE,
         min_tracking_confidence: float = DEFAULT_MIN_TRACKING_CONFIDENCE,
     ) -> None:
-        if model is None:
-            model = LANDMARK_MODEL
-        self.landmark_model = (
-            model if isinstance(model, KeypointModel) else load_keypoint_model(model, device=device)
-        )
+        if isinstance(model, KeypointModel):
+            self.landmark_model = model
+        else:
+            self.landmark_model = load_keypoint_model(model or LANDMARK_MODEL, device=device)
+            # the contract is checked; the session is opened again, its threads not spinning
+            self.landmark_model.session = _open_session(self.landmark_model.path, device)
         self._check_landmark_model()
-        self.landmark_model.session = _open_session(self.landmark_model.path, device)
         self.palm_session = _open_session(Path(palm_model or PALM_MODEL), device)
         self.static_image_mode = static_image_mode
         self.min_detection_confidence = min_detection_confidence
@@ -612,7 +615,3 @@ def detect_video_mediapipe(
             if (i + 1) % PROGRESS_EVERY == 0 or i + 1 == count:
                 progress((i + 1) / count, f"{name}: frame {i + 1} of {count}")
     return xy, score
-
-
-#: Frames between progress reports.
-PROGRESS_EVERY = 16
