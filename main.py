@@ -53,6 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--miss-rate", type=float, default=0.05)
     demo.add_argument("--outlier-rate", type=float, default=0.03)
     demo.add_argument("--no-video", action="store_true")
+    demo.add_argument(
+        "--world",
+        choices=("piano", "board"),
+        default="piano",
+        help="the calibration's world: the piano frame in metres (default), or a board's frame "
+        "in millimetres as anipose writes it (the true pose under ground_truth/)",
+    )
     demo.set_defaults(handler=_demo)
 
     corpus = commands.add_parser(
@@ -159,6 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     process.add_argument(
         "--force", action="store_true", help="run the stages even when their results are up to date"
+    )
+    process.add_argument(
+        "--units",
+        choices=("mm", "cm", "m"),
+        help="the calibration's length unit, saved in session.json (without it: the session's, "
+        "the calibration file's, or inferred from the hands' size)",
     )
     process.set_defaults(handler=_process)
 
@@ -386,6 +399,7 @@ def _demo(args: argparse.Namespace) -> int:
         miss_rate=args.miss_rate,
         outlier_rate=args.outlier_rate,
         video=not args.no_video,
+        world=args.world,
     )
     make_renderer = None
     if options.video:
@@ -536,10 +550,19 @@ def _evaluate(args: argparse.Namespace) -> int:
         report = evaluate_synthesis(args.session, pianist=args.pianist, progress=progress)
         print(json.dumps(report, indent=2) if args.json else "\n".join(synthesis_lines(report)))
         return EXIT_OK
-    from pipeline.reconstruction.evaluation import evaluate_session, report_lines
+    from pipeline.reconstruction.evaluation import (
+        evaluate_session,
+        registration_lines,
+        registration_report,
+        report_lines,
+    )
 
     report = evaluate_session(args.session)
-    print(json.dumps(report, indent=2) if args.json else "\n".join(report_lines(report)))
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        lines = report_lines(report) + registration_lines(registration_report(args.session))
+        print("\n".join(lines))
     return EXIT_OK
 
 
@@ -567,6 +590,7 @@ def _process(args: argparse.Namespace) -> int:
                 keep_sync=args.keep_sync,
                 progress=Progress(_StderrProgress(name, step=0.1)),
                 report=report,
+                units=args.units,
             )
         except InputError as error:
             if not batch:

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from PySide6.QtGui import QUndoCommand
 
-from pipeline.data.session import SyncOffsets
+from pipeline.data.session import PianoFrame, SyncOffsets
 
 if TYPE_CHECKING:
     from app.document import SessionDocument
@@ -86,6 +86,20 @@ class SetOffsets(QUndoCommand):
 
     def undo(self) -> None:
         self.document.apply_offsets(self.old)
+
+
+class SetPianoFrame(QUndoCommand):
+    """The calibration's unit and the keyboard's pose at once (registered, loaded or clicked)."""
+
+    def __init__(self, document: SessionDocument, old: PianoFrame, new: PianoFrame, text: str):
+        super().__init__(text)
+        self.document, self.old, self.new = document, old, new
+
+    def redo(self) -> None:
+        self.document.apply_piano_frame(self.new)
+
+    def undo(self) -> None:
+        self.document.apply_piano_frame(self.old)
 
 
 class SetOverrides(QUndoCommand):

@@ -39,16 +39,23 @@ from app.commands import (
     SetMidiOffset,
     SetOffsets,
     SetOverrides,
+    SetPianoFrame,
 )
 from pipeline.core import json_limits
 from pipeline.core.atomic import atomic_write_text
 from pipeline.core.errors import InputError
 from pipeline.core.skeleton import HANDS, JOINTS
-from pipeline.data.capture import Capture, load_capture
+from pipeline.data.capture import Capture, in_piano_frame, load_capture
 from pipeline.data.keypoints2d import name_keypoints2d
 from pipeline.data.layout import KEYPOINTS2D_FILE
 from pipeline.data.overrides import OVERRIDES_KEY, DetectionKey, overrides_to_json, read_overrides
-from pipeline.data.session import FILENAME, SyncOffsets, save_session, session_from_dict
+from pipeline.data.session import (
+    FILENAME,
+    PianoFrame,
+    SyncOffsets,
+    save_session,
+    session_from_dict,
+)
 from pipeline.data.session_lock import SessionLock, SessionLocked
 
 AUTOSAVE_NAME = f".{FILENAME}.autosave"
@@ -82,6 +89,8 @@ class SessionDocument(QObject):
     -------
     offsetsChanged()
         A camera's or the MIDI's offset changed.
+    pianoFrameChanged()
+        The calibration's unit or the keyboard's pose changed (``capture.calibration`` with it).
     overridesChanged(object frames)
         Overrides changed at these common frames (a sorted list of int).
     annotationsChanged()
@@ -90,6 +99,7 @@ class SessionDocument(QObject):
     """
 
     offsetsChanged = Signal()
+    pianoFrameChanged = Signal()
     overridesChanged = Signal(object)
     annotationsChanged = Signal()
     dirtyChanged = Signal(bool)
@@ -218,6 +228,12 @@ class SessionDocument(QObject):
         if not same or old.midi_offset_s != offsets.midi_offset_s:
             self.undo_stack.push(SetOffsets(self, old, copy.deepcopy(offsets), text))
 
+    def set_piano_frame(self, frame: PianoFrame, text: str = "Register Piano") -> None:
+        """The unit and the keyboard's pose at once, as one command (nothing when unchanged)."""
+        old = self.session.piano_frame
+        if frame != old:
+            self.undo_stack.push(SetPianoFrame(self, old, frame, text))
+
     def set_override(
         self, camera: str, frame: int, hand: int, joint: int, verdict: str | None
     ) -> None:
@@ -262,6 +278,13 @@ class SessionDocument(QObject):
     def apply_offsets(self, offsets: SyncOffsets) -> None:
         self.session.sync = copy.deepcopy(offsets)
         self.offsetsChanged.emit()
+
+    def apply_piano_frame(self, frame: PianoFrame) -> None:
+        self.session.set_piano_frame(frame)
+        source = self._capture.file_calibration or self._capture.calibration
+        calibration = in_piano_frame(source, self.session)
+        self._capture = dataclasses.replace(self._capture, calibration=calibration)
+        self.pianoFrameChanged.emit()
 
     def apply_overrides(self, verdicts: dict[DetectionKey, str | None]) -> None:
         for key, verdict in verdicts.items():

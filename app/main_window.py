@@ -38,7 +38,7 @@ from app import dialogs, pipeline_actions
 from app.document import SessionDocument, recovery_available
 from app.hand_meshes import built_in_model
 from app.jobs import JobRunner, JobStatus
-from app.overlays import overlay_for, video_frame_of
+from app.overlays import keyboard_outlines, overlay_for, video_frame_of
 from app.pipeline_actions import ActionResult, stage_actions
 from app.session_data import SessionData
 from app.spaced import run_spaced
@@ -218,6 +218,8 @@ class MainWindow(QMainWindow):
             stage: self._action(f"&{menu}", lambda s=stage: self.run_stage(s))
             for stage, menu in self.stage_menus.items()
         }
+        self.load_pose_action = self._action("Load Piano &Pose…", self.load_piano_pose)
+        self.clear_pose_action = self._action("&Clear Piano Pose", self.clear_piano_pose)
         self.evaluate_action = self._action("&Evaluate", self.run_evaluate, "Ctrl+E")
         self.run_all_action = self._action("&Run All", self.run_all, "Ctrl+R")
         self.cancel_action = self._action("&Cancel Job", self.jobs.cancel, "Esc")
@@ -242,6 +244,7 @@ class MainWindow(QMainWindow):
             ("Detections", self.camera_grid.set_detections_visible),
             ("Skeleton", self.camera_grid.set_skeleton_visible),
             ("Reprojected 3D", self.camera_grid.set_reprojection_visible),
+            ("Keyboard", self.camera_grid.set_keyboard_visible),
         ):
             action = QAction(f"Show {name}", self, checkable=True, checked=True)
             action.toggled.connect(setter)
@@ -253,11 +256,13 @@ class MainWindow(QMainWindow):
             self.import_keypoints_action,
             *self.stage_actions.values(), self.evaluate_action, self.run_all_action,
             self.annotate_action, self.play_action, *self.step_actions,
+            self.load_pose_action, self.clear_pose_action,
         ]  # fmt: skip
         # What writes into the session folder: disabled on a read-only document.
         self._writing_actions = [
             self.save_action, self.sync_action, self.detect_action, self.import_keypoints_action,
             *self.stage_actions.values(), self.evaluate_action, self.run_all_action,
+            self.load_pose_action, self.clear_pose_action,
         ]  # fmt: skip
 
     def _build_menus(self) -> None:
@@ -285,6 +290,9 @@ class MainWindow(QMainWindow):
         pipeline_menu.addAction(self.import_keypoints_action)
         for action in self.stage_actions.values():
             pipeline_menu.addAction(action)
+            if action is self.stage_actions.get("register"):
+                pipeline_menu.addAction(self.load_pose_action)
+                pipeline_menu.addAction(self.clear_pose_action)
         pipeline_menu.addAction(self.evaluate_action)
         pipeline_menu.addSeparator()
         pipeline_menu.addAction(self.run_all_action)
@@ -381,6 +389,7 @@ class MainWindow(QMainWindow):
         document.undo_stack.redoTextChanged.connect(self._redo_text_changed)
         document.dirtyChanged.connect(self._update_title)
         document.offsetsChanged.connect(self._offsets_changed)
+        document.pianoFrameChanged.connect(self._piano_frame_changed)
         data.triangulationChanged.connect(self._triangulation_changed)
         data.motionChanged.connect(self._motion_changed)
         data.statusChanged.connect(self._update_stage_label)
@@ -442,7 +451,9 @@ class MainWindow(QMainWindow):
         self._motion_changed()
         report = data.evaluation()
         self.quality_panel.set_report(report)
+        self._show_registration()
         self.scene3d.set_calibration(document.capture.calibration)
+        self.camera_grid.set_keyboard_outlines(keyboard_outlines(document.capture.calibration))
         self.statusBar().showMessage(
             f"Opened {session.name}: {len(session.cameras)} cameras at {session.fps:g} fps, "
             f"{frames} frames"
@@ -460,6 +471,7 @@ class MainWindow(QMainWindow):
                 "Detections": self.camera_grid.set_detections_visible,
                 "Skeleton": self.camera_grid.set_skeleton_visible,
                 "Reprojected 3D": self.camera_grid.set_reprojection_visible,
+                "Keyboard": self.camera_grid.set_keyboard_visible,
             }[name]
             action.toggled.disconnect()
             action.toggled.connect(setter)
@@ -680,6 +692,57 @@ class MainWindow(QMainWindow):
             self._midi_offset_changed(offsets.midi_offset_s)
         self._update_stage_label()
         self.show_frame(self.playback.frame)
+
+    def load_piano_pose(self, path: str | None = None) -> bool:
+        """Set the keyboard's pose from a JSON file (``world_to_piano`` 4x4, optionally
+        ``units``: a ``registration.json`` serves), as one undoable edit kept by the register
+        stage. Returns whether a pose was set."""
+        from pipeline.core.errors import InputError
+        from pipeline.data.session import PianoFrame, pose_rows
+        from pipeline.reconstruction.registration import read_pose_file
+
+        if path is None:
+            path, _ = QFileDialog.getOpenFileName(
+                self, "Load the piano's pose", str(self.document.root), "Pose (*.json)"
+            )
+            if not path:
+                return False
+        try:
+            pose, units = read_pose_file(path)
+        except InputError as error:
+            self.log(str(error))
+            self.statusBar().showMessage(str(error))
+            return False
+        units = units or self.document.session.units
+        frame = PianoFrame(units, pose_rows(pose), "manual")
+        self.document.set_piano_frame(frame, "Load Piano Pose")
+        self.statusBar().showMessage(f"Piano pose loaded from {path}")
+        return True
+
+    def clear_piano_pose(self) -> None:
+        """Forget the keyboard's pose (the register stage then finds it again)."""
+        from pipeline.data.session import PianoFrame
+
+        units = self.document.session.units
+        self.document.set_piano_frame(PianoFrame(units, None, None), "Clear Piano Pose")
+
+    def _show_registration(self) -> None:
+        from pipeline.core.errors import InputError
+        from pipeline.reconstruction.registration import read_registration
+
+        try:
+            self.quality_panel.set_registration(read_registration(self.document.root))
+        except InputError as error:
+            self.log(str(error))
+            self.quality_panel.set_registration(None)
+
+    def _piano_frame_changed(self) -> None:
+        """The keyboard moved in the cameras' world: redraw it in the views, the 3D view's
+        cameras with it."""
+        calibration = self.document.capture.calibration
+        self.camera_grid.set_keyboard_outlines(keyboard_outlines(calibration))
+        self.scene3d.set_calibration(calibration)
+        self._update_stage_label()
 
     def _midi_offset_changed(self, midi_offset_s: float) -> None:
         """The notes move on the timeline, so each note's finger is read from the motion again
@@ -1010,9 +1073,12 @@ class MainWindow(QMainWindow):
         if result.offsets is not None:
             self.document.set_offsets(result.offsets)
             self._show_sync_result()
+        if result.piano_frame is not None:
+            self.document.set_piano_frame(result.piano_frame)
         if result.results_changed:
             self.data.reload_results(background=True)
             self._update_stage_label()
+            self._show_registration()
         if result.report is not None:
             self.quality_panel.set_report(result.report)
         return result.lines[0] if result.lines else ""

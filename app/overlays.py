@@ -6,6 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.session_data import SessionData
+from pipeline.core.piano import key_outlines
 from widgets.camera_view import DetectionOverlay, DetectionState
 
 
@@ -69,3 +70,11 @@ def _project(data: SessionData, camera: str, xyz: NDArray) -> NDArray[np.float64
     if finite.any():
         pixels[finite] = calibration[camera].project(points[finite])
     return pixels.reshape(2, 21, 2)
+
+
+def keyboard_outlines(calibration) -> dict[str, list[NDArray[np.float64]]]:
+    """Every key's top outline projected into each camera (the calibration in the piano frame):
+    ``{camera: [(P, 2) pixels per key]}``; points behind a camera are NaN, which breaks the
+    line there."""
+    outlines = key_outlines()
+    return {camera.name: list(camera.project(outlines)) for camera in calibration}

@@ -20,7 +20,7 @@ from pipeline.core.atomic import atomic_write_text
 from pipeline.core.progress import Progress
 from pipeline.data.capture import Capture
 from pipeline.data.layout import EVALUATION_FILE, results_file
-from pipeline.data.session import SyncOffsets
+from pipeline.data.session import PianoFrame, SyncOffsets
 
 
 def stage_actions() -> dict[str, str]:
@@ -47,10 +47,14 @@ class ActionResult:
     unsynced
         One line per camera whose offset could not be trusted, when triangulation was refused
         for them (the window asks whether to go on with the offsets as they are).
+    piano_frame
+        The unit and keyboard pose the register stage found, to apply as one undoable command,
+        or ``None``.
     """
 
     lines: tuple[str, ...]
     offsets: SyncOffsets | None = None
+    piano_frame: PianoFrame | None = None
     report: dict[str, Any] | None = None
     results_changed: bool = False
     unsynced: tuple[str, ...] = ()
@@ -92,7 +96,16 @@ def stages(
     except UnsyncedError as refused:
         return _refused(refused)
     ran = any(outcome.status == Outcome.RAN for outcome in outcomes)
-    return ActionResult(tuple(describe(outcomes)), results_changed=ran)
+    registered = any(o.stage == "register" and o.status == Outcome.RAN for o in outcomes)
+    frame = _saved_piano_frame(capture) if registered else None
+    return ActionResult(tuple(describe(outcomes)), results_changed=ran, piano_frame=frame)
+
+
+def _saved_piano_frame(capture: Capture) -> PianoFrame:
+    """The unit and pose the register stage saved into ``session.json``."""
+    from pipeline.data.session import load_session
+
+    return load_session(capture.session.root).piano_frame
 
 
 def _refused(refused) -> ActionResult:

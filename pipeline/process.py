@@ -6,11 +6,16 @@ The stages (:data:`pipeline.stages.STAGES`) and what each reads and writes (unde
 stage          reads                                       writes
 =============  ==========================================  ================================
 sync           the videos' audio, the MIDI                 ``sync.json``; ``session.json``
+register       ``keypoints2d.npz``, calibration, the MIDI   ``registration.json``;
+                                                           ``session.json``
 triangulate    ``keypoints2d.npz``, calibration, offsets    ``keypoints3d.npz``
 filter         ``keypoints3d.npz``                          ``filtered.npz``
 fit            ``filtered.npz``                             ``fit.npz``
 ik             ``fit.npz``, the MIDI, the MIDI offset       ``ik.npz``
 =============  ==========================================  ================================
+
+A stage may make an earlier one stale (the register stage moves the sound source that sync
+corrects the cameras' offsets for): the run then goes back once to the earliest such stage.
 
 A stage runs when its record (the fingerprints of its inputs and its parameters) differs from
 now, or when asked to with ``force``; otherwise it is skipped. Each stage computes everything
@@ -65,6 +70,7 @@ def process_session(
     report: Callable[[StageOutcome], None] | None = None,
     capture: Capture | None = None,
     lock: bool = True,
+    units: str | None = None,
 ) -> list[StageOutcome]:
     """Run ``stages`` (all registered ones by default; in running order) on the session at ``path``.
 
@@ -81,35 +87,71 @@ def process_session(
     The session's write lock (:func:`~pipeline.data.session_lock.session_lock`) is held
     throughout, and the session is read under it, so a second writer waits for nothing stale;
     ``lock=False`` when the caller holds it already (the app's open document).
+
+    ``units`` ("m", "cm", "mm") states the calibration's unit: it is saved in ``session.json``
+    before the stages run (and the registration runs again when it changed).
     """
     from pipeline.data.session_lock import session_lock
 
     chosen = [stage for stage in STAGES if stages is None or stage.name in stages]
-    run = (chosen, force, keep_sync, progress or no_progress(), report, capture)
+    run = (chosen, force, keep_sync, progress or no_progress(), report, capture, units)
     if not lock:
         return _process_locked(path, *run)
     with session_lock(path, "main.py process"):
         return _process_locked(path, *run)
 
 
-def _process_locked(path, chosen: list[Stage], force, keep_sync, progress, report, capture):
+def _process_locked(path, chosen: list[Stage], force, keep_sync, progress, report, capture, units):
     capture = load_capture(path) if capture is None else capture
+    capture = _with_units(capture, units)
     check_videos(capture)
     context = StageContext(capture, keep_sync=keep_sync)
     for stage in chosen:
         if stage.prepare is not None:
             stage.prepare(context)  # bad input is refused before any stage writes
     outcomes = []
-    for index, stage in enumerate(chosen):
+    index, went_back = 0, False
+    while index < len(chosen):
+        stage = chosen[index]
         part = progress.part(index / len(chosen), (index + 1) / len(chosen), stage.name)
         start = time.perf_counter()
-        done = _run_stage(stage, context, force, part)
+        done = _run_stage(stage, context, force and not went_back, part)
         outcome = StageOutcome(stage.name, done.outcome, time.perf_counter() - start, done.lines)
         outcomes.append(outcome)
         if report is not None:
             report(outcome)
+        back = _earliest_made_stale(chosen[:index], outcomes, context) if not went_back else None
+        if done.outcome == Outcome.RAN and back is not None:
+            index, went_back = back, True
+            continue
+        index += 1
     progress(1.0, "done")
     return outcomes
+
+
+def _with_units(capture: Capture, units: str | None) -> Capture:
+    """``capture`` with the stated ``units`` saved in its ``session.json`` (reloaded)."""
+    from pipeline.data.session import save_session
+
+    session = capture.session
+    if units is None or units == session.units:
+        return capture
+    session.units = units
+    save_session(session)
+    return load_capture(session.json_path)
+
+
+def _earliest_made_stale(earlier: list[Stage], outcomes, context: StageContext) -> int | None:
+    """The first of the stages run before that the last one made stale (``None``: none)."""
+    ran = {o.stage for o in outcomes if o.status in (Outcome.RAN, Outcome.UP_TO_DATE)}
+    for position, stage in enumerate(earlier):
+        if stage.name not in ran:
+            continue
+        inputs = stage.inputs(context.capture)
+        parameters = stage.parameters(context.capture)
+        if is_stale(context.root, stage.name, stage.result_path(context.root), inputs, parameters):
+            return position
+    return None
 
 
 def _run_stage(stage: Stage, context: StageContext, force: bool, progress: Progress):
@@ -125,6 +167,8 @@ def _run_stage(stage: Stage, context: StageContext, force: bool, progress: Progr
     if not force and not is_stale(context.root, stage.name, result, inputs, parameters):
         return StageReport(Outcome.UP_TO_DATE)
     done = stage.run(context, progress)
+    if done.changed_inputs:
+        inputs = stage.inputs(context.capture)
     if done.outcome == Outcome.RAN:
         used = parameters if done.parameters is None else done.parameters
         write_record(context.root, stage.name, result, inputs, used)

@@ -30,6 +30,7 @@ from pipeline.data.layout import (
     FIT_FILE,
     IK_FILE,
     KEYPOINTS3D_FILE,
+    REGISTRATION_FILE,
     SYNC_FILE,
     results_file,
 )
@@ -98,6 +99,9 @@ class StageReport:
     outcome: Outcome
     lines: tuple[str, ...] = ()
     parameters: dict[str, Any] | None = None
+    #: The run changed ``session.json`` in a way its own inputs read (the register stage sets
+    #: the ``units`` it was asked about): its record takes the inputs as they are after it.
+    changed_inputs: bool = False
 
 
 def _no_parameters(_capture: Capture) -> dict[str, Any]:
@@ -243,7 +247,19 @@ def sync_inputs(capture: Capture) -> dict[str, str]:
     inputs = {str(p.name): file_fingerprint(p) for p in videos}
     inputs["midi"] = file_fingerprint(session.midi_path)
     inputs["calibration"] = file_fingerprint(session.calibration_path)
+    inputs["sound_source"] = value_fingerprint(_sound_source_cm(capture))
     return inputs
+
+
+def _sound_source_cm(capture: Capture) -> list[float]:
+    """Where sync's sound source lies among the cameras (cm, rounded): the registration moves
+    it (the sound's travel time to each camera), a refinement of a millimetre does not."""
+    from pipeline.core.rigid import apply_rigid, invert_rigid
+    from pipeline.reconstruction.sync import SyncOptions
+
+    source = SyncOptions().sound_source_m
+    in_world = apply_rigid(invert_rigid(capture.session.world_to_piano), source)
+    return np.round(100 * in_world).tolist()
 
 
 def sync_parameters(_capture: Capture) -> dict[str, Any]:
@@ -340,6 +356,69 @@ def sync_problems(context: StageContext) -> list[str]:
 
 
 # ----------------------------------------------------------------------------------------------
+# register
+
+
+def register_inputs(capture: Capture) -> dict[str, str]:
+    session = capture.session
+    keypoints = session.keypoints2d_path
+    return {
+        "keypoints2d": "missing" if keypoints is None else file_fingerprint(keypoints),
+        "calibration": file_fingerprint(session.calibration_path),
+        "offsets": value_fingerprint(session.sync.camera_offsets),
+        "midi": file_fingerprint(session.midi_path),
+        "midi_offset": value_fingerprint(session.sync.midi_offset_s),
+        "units": value_fingerprint(session.units),
+        "registration": value_fingerprint(session.piano_registration),
+    }
+
+
+def register_parameters(_capture: Capture) -> dict[str, Any]:
+    from pipeline.reconstruction.registration import RegistrationOptions
+
+    return RegistrationOptions().to_json_dict()
+
+
+def _keep_manual_pose(context: StageContext) -> StageReport | None:
+    if context.capture.session.piano_registration != "manual":
+        return None
+    return StageReport(Outcome.KEPT, ("the piano's pose was set by hand: kept",))
+
+
+def _run_register(context: StageContext, progress: Progress) -> StageReport:
+    from pipeline.data.session import pose_rows, save_session
+    from pipeline.reconstruction.registration import (
+        TooFewOnsets,
+        register_capture,
+        write_registration,
+    )
+    from pipeline.reconstruction.sync import UnsyncedError
+
+    if not context.keep_sync and sync_problems(context):
+        raise UnsyncedError(context.capture.session.json_path, context.sync_problems)
+    keypoints = context.cache.get("keypoints2d") or load_keypoints(context.capture)
+    context.cache["keypoints2d"] = keypoints
+    try:
+        registration = register_capture(context.capture, keypoints, progress=progress)
+    except TooFewOnsets as few:
+        # A short take cannot say where the keyboard is: later stages use the session's frame.
+        return StageReport(Outcome.KEPT, (f"{few}; kept the session's piano frame",))
+    write_registration(context.root, registration)
+    session = context.capture.session
+    lines = [registration.units.line(session.calibration), *registration.summary_lines()]
+    if registration.units.units != "m" or session.units is not None:
+        session.units = registration.units.units
+    if registration.kept_identity:
+        session.piano_pose, session.piano_registration = None, None
+    else:
+        session.piano_pose = pose_rows(registration.world_to_piano)
+        session.piano_registration = "auto"
+    save_session(session)
+    context.reload()
+    return StageReport(Outcome.RAN, tuple(lines), changed_inputs=True)
+
+
+# ----------------------------------------------------------------------------------------------
 # triangulate
 
 
@@ -351,6 +430,7 @@ def triangulate_inputs(capture: Capture) -> dict[str, str]:
         "calibration": file_fingerprint(session.calibration_path),
         "offsets": value_fingerprint(session.sync.camera_offsets),
         "overrides": value_fingerprint(session.extra.get("overrides")),
+        "piano_frame": value_fingerprint([session.units, session.piano_pose]),
     }
 
 
@@ -372,7 +452,8 @@ def load_keypoints(capture: Capture):
 
 
 def _prepare_triangulate(context: StageContext) -> None:
-    context.cache["keypoints2d"] = load_keypoints(context.capture)
+    if "keypoints2d" not in context.cache:  # the register stage and triangulation share them
+        context.cache["keypoints2d"] = load_keypoints(context.capture)
 
 
 def _run_triangulate(context: StageContext, progress: Progress) -> StageReport:
@@ -474,6 +555,19 @@ STAGES.register(
         sync_parameters,
         skip=_sync_without_videos,
         summary="camera and MIDI offsets from the videos' audio, the MIDI and the keypoints",
+    )
+)
+STAGES.register(
+    Stage(
+        "register",
+        REGISTRATION_FILE,
+        register_inputs,
+        _run_register,
+        register_parameters,
+        skip=_keep_manual_pose,
+        prepare=_prepare_triangulate,
+        menu="Register Piano",
+        summary="the calibration's unit and the keyboard's pose in its world, from the onsets",
     )
 )
 STAGES.register(

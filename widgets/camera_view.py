@@ -242,6 +242,8 @@ REJECTED_COLOR = QColor("#ff5252")
 FORCED_IN_COLOR = QColor("#69f0ae")
 FORCED_OUT_COLOR = QColor("#b0bec5")
 REPROJECTED_COLOR = QColor("#ea80fc")
+#: The registered keyboard's key outlines, drawn under the detections.
+KEYBOARD_COLOR = QColor(255, 213, 79, 150)
 OUTLINE_COLOR = QColor(0, 0, 0, 200)
 LABEL_TEXT = QColor("#f2f2f2")
 PROBLEM_TEXT = QColor("#ff8a80")
@@ -463,6 +465,44 @@ class OverlayDrawing:
     bones: NDArray[np.bool_]
     reprojected: NDArray[np.bool_]
     residuals: NDArray[np.bool_]
+
+
+class _KeyboardItem(QGraphicsItem):
+    """The keyboard's key outlines projected into the image: one path, a hairline pen."""
+
+    def __init__(self, changed: Callable[[], None]) -> None:
+        super().__init__()
+        self._changed = changed  # see CameraView._build_scene
+        self._path = QPainterPath()
+        self._pen = QPen(KEYBOARD_COLOR, 1.0)
+        self._pen.setCosmetic(True)
+        self.polylines: list[np.ndarray] = []
+
+    def set_polylines(self, polylines: Sequence[np.ndarray]) -> None:
+        """``(P, 2)`` image pixels each; a NaN point breaks its polyline."""
+        self.prepareGeometryChange()
+        self.polylines = [np.asarray(line, dtype=np.float64) for line in polylines]
+        path = QPainterPath()
+        for line in self.polylines:
+            drawing = False
+            for x, y in line:
+                if not (math.isfinite(x) and math.isfinite(y)):
+                    drawing = False
+                elif drawing:
+                    path.lineTo(x, y)
+                else:
+                    path.moveTo(x, y)
+                    drawing = True
+        self._path = path
+        self._changed()
+
+    def boundingRect(self) -> QRectF:
+        return self._path.boundingRect().adjusted(-2, -2, 2, 2)
+
+    def paint(self, painter: QPainter, option: QStyleOptionGraphicsItem, widget=None) -> None:
+        painter.setPen(self._pen)
+        painter.setBrush(Qt.BrushStyle.NoBrush)
+        painter.drawPath(self._path)
 
 
 class _OverlayItem(QGraphicsItem):
@@ -702,6 +742,9 @@ class CameraView(QGraphicsView):
         # the viewports' updates make one repaint of the window for all the views together.
         self._image_item = _ImageItem(self._image_size, self._refresh)
         scene.addItem(self._image_item)
+        self._keyboard_item = _KeyboardItem(self._refresh)
+        self._keyboard_item.setZValue(0.5)
+        scene.addItem(self._keyboard_item)
         self._overlay_item = _OverlayItem(self._refresh)
         self._overlay_item.setZValue(1.0)
         scene.addItem(self._overlay_item)
@@ -866,6 +909,22 @@ class CameraView(QGraphicsView):
         self._residual_line_px = float(pixels)
         if self._overlay is not None:
             self.set_overlay(self._overlay)
+
+    def set_keyboard_outline(self, polylines: Sequence[np.ndarray]) -> None:
+        """Draw the keyboard: ``(P, 2)`` pixel polylines (NaN breaks a line; empty: none)."""
+        self._keyboard_item.set_polylines(polylines)
+
+    @property
+    def keyboard_outline(self) -> list[np.ndarray]:
+        return list(self._keyboard_item.polylines)
+
+    def set_keyboard_visible(self, visible: bool) -> None:
+        self._keyboard_item.setVisible(bool(visible))
+        self._refresh()
+
+    @property
+    def keyboard_visible(self) -> bool:
+        return self._keyboard_item.isVisible()
 
     # -- selection ---------------------------------------------------------------------------
 
@@ -1369,6 +1428,16 @@ class CameraGrid(QWidget):
     def set_reprojection_visible(self, visible: bool) -> None:
         for view in self._views.values():
             view.set_reprojection_visible(visible)
+
+    def set_keyboard_visible(self, visible: bool) -> None:
+        for view in self._views.values():
+            view.set_keyboard_visible(visible)
+
+    def set_keyboard_outlines(self, outlines: Mapping[str, Sequence[np.ndarray]]) -> None:
+        """``{camera: polylines}`` (see :meth:`CameraView.set_keyboard_outline`); a camera not
+        named draws none."""
+        for camera, view in self._views.items():
+            view.set_keyboard_outline(outlines.get(camera, []))
 
     # -- frames ------------------------------------------------------------------------------
 

@@ -62,6 +62,21 @@ def _figure(report: Mapping[str, Any] | None, *keys: str) -> float:
     return float(value)
 
 
+#: The registration box's rows: name -> title.
+_REGISTRATION_ROWS = (
+    ("units", "Calibration units"),
+    ("pose", "Keyboard pose"),
+    ("on_keys", "Onsets on their keys"),
+    ("median", "Residual (median)"),
+    ("p90", "Residual (90th pct.)"),
+)
+
+
+def _number(value: Any) -> float:
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    return float(value) if ok else math.nan
+
+
 def _text(value: float, pattern: str) -> str:
     return _NA if not math.isfinite(value) else pattern.format(value)
 
@@ -119,6 +134,9 @@ class QualityPanel(QWidget):
     figure_labels
         Name -> the QLabel showing an outlier or sync figure (``planted``, ``rejected``,
         ``recall``, ``inliers_kept``, ``camera_frames_max``, ``midi_ms``).
+    registration_labels
+        Name -> the QLabel showing a piano registration figure (``units``, ``pose``,
+        ``on_keys``, ``median``, ``p90``).
     """
 
     def __init__(self, parent: QWidget | None = None) -> None:
@@ -147,6 +165,7 @@ class QualityPanel(QWidget):
         )
         self.rejection_chart.set_empty_message("No triangulation yet")
         self.figure_labels: dict[str, QLabel] = {}
+        self.registration_labels: dict[str, QLabel] = {}
         self._build_layout()
         self.set_report(None)
 
@@ -160,6 +179,7 @@ class QualityPanel(QWidget):
         charts.setRowStretch(1, 1)
         side = QVBoxLayout()
         side.addWidget(self._figures_box())
+        side.addWidget(self._registration_box())
         side.addWidget(self.rejection_chart, stretch=1)
         columns = QHBoxLayout()
         columns.addLayout(charts, stretch=3)
@@ -186,6 +206,35 @@ class QualityPanel(QWidget):
             self.figure_labels[name] = label
             form.addRow(title, label)
         return box
+
+    def _registration_box(self) -> QGroupBox:
+        box = QGroupBox("Piano registration")
+        form = QFormLayout(box)
+        for name, title in _REGISTRATION_ROWS:
+            label = QLabel(_NA)
+            label.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+            label.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
+            self.registration_labels[name] = label
+            form.addRow(title, label)
+        return box
+
+    def set_registration(self, registration: Mapping[str, Any] | None) -> None:
+        """Show the register stage's ``registration.json`` (``None``: not registered)."""
+        found = registration or {}
+        percentiles = found.get("residual_mm_percentiles") or {}
+        onsets, inliers = found.get("onsets"), found.get("inliers")
+        on_keys = f"{inliers} of {onsets}" if isinstance(onsets, int) else _NA
+        texts = {
+            "units": str(found.get("units", _NA)),
+            "pose": _NA
+            if not found
+            else ("kept (piano frame)" if found.get("kept_identity") else "registered"),
+            "on_keys": on_keys,
+            "median": _text(_number(found.get("median_residual_mm")), "{:.1f} mm"),
+            "p90": _text(_number(percentiles.get("p90")), "{:.1f} mm"),
+        }
+        for name, text in texts.items():
+            self.registration_labels[name].setText(text)
 
     # Report -----------------------------------------------------------------------------------
 

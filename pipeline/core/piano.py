@@ -18,6 +18,7 @@ the front for 10 mm at the front. Fingers strike near the front, so one depth pe
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -278,6 +279,27 @@ def white_keys(*, geometry: PianoGeometry = GRAND) -> NDArray[np.int64]:
 def black_keys(*, geometry: PianoGeometry = GRAND) -> NDArray[np.int64]:
     """(36,) int: key indices of the black keys, left to right (A#0 first)."""
     return geometry.black_key_indices
+
+
+def key_outlines(
+    *, geometry: PianoGeometry = GRAND, points_per_edge: int = 6
+) -> NDArray[np.float64]:
+    """(88, 4 * points_per_edge + 1, 3) float: each key's top outline at rest, a closed
+    polygon in metres (the drawn box's top, :attr:`PianoGeometry.key_boxes`), with points along
+    each edge so that a lens' distortion bends it as it bends the key's edge."""
+    x0, x1, y0, y1, _, z1 = np.moveaxis(geometry.key_boxes, -1, 0)
+    t = np.arange(points_per_edge) / points_per_edge
+    corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)]
+    edges = []
+    for (ax, ay), (bx, by) in itertools.pairwise(corners):
+        edges.append(
+            np.stack(
+                [ax[:, None] + (bx - ax)[:, None] * t, ay[:, None] + (by - ay)[:, None] * t], -1
+            )
+        )
+    outline = np.concatenate([*edges, np.stack([x0, y0], -1)[:, None]], axis=1)
+    z = np.broadcast_to(z1[:, None, None], (*outline.shape[:2], 1))
+    return np.concatenate([outline, z], axis=-1)
 
 
 def key_under_point(points: ArrayLike, *, geometry: PianoGeometry = GRAND) -> NDArray[np.int64]:

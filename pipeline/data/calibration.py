@@ -39,6 +39,7 @@ from pipeline.core.atomic import atomic_write_text
 from pipeline.core.errors import InputError
 
 __all__ = [
+    "METRES_PER_UNIT",
     "UNDISTORT_MAX_ITERATIONS",
     "UNDISTORT_TOLERANCE_PX",
     "Calibration",
@@ -48,6 +49,7 @@ __all__ = [
     "load_calibration",
     "look_at",
     "save_calibration",
+    "stated_units",
 ]
 
 #: Iteration limit of OpenCV's fixed-point undistortion (it stops earlier once converged).
@@ -79,6 +81,11 @@ MAX_ROTATION_RAD = 100.0
 _MATRIX_FORM_TOLERANCE = 1e-9
 # Beyond this condition number K is treated as singular.
 _MAX_MATRIX_CONDITION = 1e12
+
+#: The length units a calibration may be in (the session's ``units``), as metres per unit.
+METRES_PER_UNIT = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+#: The ``[metadata]`` key that states the file's unit (``"m"``, ``"cm"`` or ``"mm"``).
+UNITS_KEY = "units"
 
 _CAMERA_KEYS = ("name", "size", "matrix", "distortions", "rotation", "translation")
 _METADATA_KEY = "metadata"
@@ -442,6 +449,44 @@ class Calibration:
         points_world = np.asarray(points_world, dtype=np.float64)
         return np.stack([camera.project(points_world) for camera in self.cameras])
 
+    def in_frame(self, world_to_frame: np.ndarray, metres_per_unit: float = 1.0) -> Calibration:
+        """The same cameras in another world frame, in metres: every pixel projection identical.
+
+        Parameters
+        ----------
+        world_to_frame
+            ``(4, 4)`` rigid transform from this calibration's world, scaled to metres, to the
+            new frame (the session's ``piano_pose``).
+        metres_per_unit
+            Metres per unit of this calibration's translations (:data:`METRES_PER_UNIT`).
+
+        Returns
+        -------
+        A calibration whose world is the new frame: with ``X_m = s X_world`` and
+        ``X_new = A X_m + b``, each camera gets ``R' = R A^T`` and ``t' = s t - R' b``.
+        """
+        pose = np.asarray(world_to_frame, dtype=np.float64)
+        rotation, shift = pose[:3, :3], pose[:3, 3]
+        cameras = []
+        for camera in self.cameras:
+            new_rotation = camera.rotation_matrix @ rotation.T
+            rvec, _ = cv2.Rodrigues(new_rotation)
+            tvec = metres_per_unit * camera.tvec - new_rotation @ shift
+            cameras.append(
+                Camera(
+                    camera.name,
+                    camera.size,
+                    camera.matrix,
+                    camera.distortions,
+                    rvec.reshape(3),
+                    tvec,
+                    camera.extra,
+                )
+            )
+        return Calibration(
+            tuple(cameras), copy.deepcopy(self.metadata), self.ignored_cameras, self.path
+        )
+
     def subset(self, names: Sequence[str]) -> Calibration:
         """The cameras called ``names``, in that order.
 
@@ -636,6 +681,25 @@ def load_calibration(
     if not allow_extra:
         return calibration.ordered(names)
     return calibration.subset(names)
+
+
+def stated_units(calibration: Calibration) -> str | None:
+    """The unit the file's ``[metadata]`` states (``units = "mm"``), or ``None`` when it is silent.
+
+    Raises
+    ------
+    InputError
+        Naming the file when it states a unit that is not one of :data:`METRES_PER_UNIT`.
+    """
+    units = calibration.metadata.get(UNITS_KEY)
+    if units is None:
+        return None
+    if units not in METRES_PER_UNIT:
+        raise InputError(
+            calibration.path,
+            f"[metadata] {UNITS_KEY} must be one of {', '.join(METRES_PER_UNIT)} (got {units!r})",
+        )
+    return units
 
 
 def save_calibration(path: str | os.PathLike[str], calibration: Calibration) -> None:

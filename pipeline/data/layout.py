@@ -8,9 +8,10 @@
       performance.mid              MIDI_FILE (idem)
       keypoints2d.npz              KEYPOINTS2D_FILE (idem)
       results/                     RESULTS_DIR: one file per stage and its record
-        sync.json, keypoints3d.npz, filtered.npz, fit.npz, ik.npz, evaluation.json
+        sync.json, registration.json, keypoints3d.npz, filtered.npz, fit.npz, ik.npz,
+        evaluation.json
       ground_truth/                GROUND_TRUTH_DIR (synthetic sessions)
-        joints3d.npz, sync.json, outliers.npz
+        joints3d.npz, sync.json, outliers.npz, registration.json (demo --world board)
       .furelise.lock               LOCK_FILE: held by the session's one writer
 """
 
@@ -26,6 +27,7 @@ LOCK_FILE = ".furelise.lock"
 
 RESULTS_DIR = "results"
 SYNC_FILE = "sync.json"
+REGISTRATION_FILE = "registration.json"
 KEYPOINTS3D_FILE = "keypoints3d.npz"
 FILTERED_FILE = "filtered.npz"
 FIT_FILE = "fit.npz"
@@ -35,6 +37,8 @@ EVALUATION_FILE = "evaluation.json"
 GROUND_TRUTH_DIR = "ground_truth"
 TRUE_JOINTS_FILE = "joints3d.npz"
 TRUE_SYNC_FILE = "sync.json"
+TRUE_REGISTRATION_FILE = "registration.json"
+REGISTRATION_FILE = "registration.json"
 PLANTED_OUTLIERS_FILE = "outliers.npz"
 
 

@@ -20,10 +20,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pipeline.core import json_limits
 from pipeline.core.atomic import atomic_write_text
 from pipeline.core.errors import InputError
-from pipeline.data.calibration import MAX_CAMERAS
+from pipeline.core.rigid import rigid_problem
+from pipeline.data.calibration import MAX_CAMERAS, MAX_TRANSLATION, METRES_PER_UNIT
 from pipeline.data.layout import GROUND_TRUTH_DIR, RESULTS_DIR, SESSION_FILE
 
 FORMAT = "furelise-session"
@@ -48,7 +51,14 @@ _KNOWN_KEYS = (
     "calibration",
     "keypoints2d",
     "sync",
+    "units",
+    "piano_pose",
+    "piano_registration",
 )
+
+#: How the session's ``piano_pose`` was found: by the register stage from the capture, or set by
+#: a person (clicked, loaded); the register stage keeps a manual pose.
+REGISTRATION_SOURCES = ("auto", "manual")
 
 
 @dataclass
@@ -77,6 +87,16 @@ class SyncOffsets:
         return midi_time_s + self.midi_offset_s
 
 
+@dataclass(frozen=True)
+class PianoFrame:
+    """The session's ``units``, ``piano_pose`` and ``piano_registration`` together: what the
+    register stage finds and a person may set (one undoable edit in the application)."""
+
+    units: str | None = None
+    piano_pose: tuple[tuple[float, ...], ...] | None = None
+    piano_registration: str | None = None
+
+
 @dataclass
 class Session:
     """A loaded ``session.json`` and the folder it lives in.
@@ -93,7 +113,31 @@ class Session:
     sync: SyncOffsets
     videos: dict[str, str] = field(default_factory=dict)
     keypoints2d: str | None = None
+    units: str | None = None
+    #: ``(4, 4)`` rows, world (metres) to piano; ``None``: the identity. Tuples keep the
+    #: session comparable and hashable field by field.
+    piano_pose: tuple[tuple[float, ...], ...] | None = None
+    piano_registration: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def piano_frame(self) -> PianoFrame:
+        return PianoFrame(self.units, self.piano_pose, self.piano_registration)
+
+    def set_piano_frame(self, frame: PianoFrame) -> None:
+        self.units = frame.units
+        self.piano_pose = frame.piano_pose
+        self.piano_registration = frame.piano_registration
+
+    @property
+    def metres_per_unit(self) -> float:
+        """Metres per unit of the calibration's translations (``units`` absent: metres)."""
+        return METRES_PER_UNIT[self.units or "m"]
+
+    @property
+    def world_to_piano(self) -> np.ndarray:
+        """``(4, 4)`` from the calibration's world (in metres) to the piano frame."""
+        return np.eye(4) if self.piano_pose is None else np.array(self.piano_pose)
 
     @property
     def json_path(self) -> Path:
@@ -165,6 +209,12 @@ class Session:
         }
         if self.keypoints2d is not None:
             data["keypoints2d"] = self.keypoints2d
+        if self.units is not None:
+            data["units"] = self.units
+        if self.piano_pose is not None:
+            data["piano_pose"] = [list(row) for row in self.piano_pose]
+        if self.piano_registration is not None:
+            data["piano_registration"] = self.piano_registration
         sync = dict(copy.deepcopy(self.sync.extra))
         sync["camera_offsets"] = {c: float(self.sync.camera_offsets[c]) for c in self.cameras}
         sync["midi_offset_s"] = float(self.sync.midi_offset_s)
@@ -216,6 +266,13 @@ def session_from_dict(data: Any, root: Path, *, source: Path | None = None) -> S
     calibration = check.relative_path(data, "calibration")
     keypoints2d = check.inside_path(data, "keypoints2d") if "keypoints2d" in data else None
     sync = _check_sync(data.get("sync", {}), cameras, check)
+    units = check.choice(data, "units", tuple(METRES_PER_UNIT)) if "units" in data else None
+    piano_pose = _check_piano_pose(data, check) if "piano_pose" in data else None
+    registration = (
+        check.choice(data, "piano_registration", REGISTRATION_SOURCES)
+        if "piano_registration" in data
+        else None
+    )
     extra = {k: copy.deepcopy(v) for k, v in data.items() if k not in _KNOWN_KEYS}
     return Session(
         root=Path(root),
@@ -226,6 +283,9 @@ def session_from_dict(data: Any, root: Path, *, source: Path | None = None) -> S
         calibration=calibration,
         keypoints2d=keypoints2d,
         sync=sync,
+        units=units,
+        piano_pose=piano_pose,
+        piano_registration=registration,
         extra=extra,
     )
 
@@ -313,6 +373,22 @@ def _check_sync(sync: Any, cameras: list[str], check: _Checker) -> SyncOffsets:
     return SyncOffsets(camera_offsets=camera_offsets, midi_offset_s=midi_offset_s, extra=extra)
 
 
+def pose_rows(matrix: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    """A ``(4, 4)`` array as the session's ``piano_pose`` rows."""
+    return tuple(tuple(float(v) for v in row) for row in np.asarray(matrix, dtype=np.float64))
+
+
+def _check_piano_pose(data: dict[str, Any], check: _Checker) -> tuple[tuple[float, ...], ...]:
+    value = data["piano_pose"]
+    nested = isinstance(value, list) and all(isinstance(row, list) for row in value)
+    problem = rigid_problem(value) if nested else "must be a 4x4 matrix (a list of 4 rows)"
+    if problem is None and np.abs(np.asarray(value, dtype=float)[:3, 3]).max() > MAX_TRANSLATION:
+        problem = f"has a translation beyond {MAX_TRANSLATION:g} m"
+    if problem is not None:
+        check.fail("piano_pose", f"{problem} (world to piano, metres)")
+    return pose_rows(np.asarray(value, dtype=np.float64))
+
+
 class _Checker:
     """Raises :class:`InputError` naming the file and key; keeps the checks above short."""
 
@@ -344,6 +420,12 @@ class _Checker:
         low, high = bounds
         if not (low < value <= high if low == 0 else low <= value <= high):
             self.fail(key_name or key, f"must lie in {_bounds(bounds)} (got {value:g})")
+        return value
+
+    def choice(self, table: dict[str, Any], key: str, choices: tuple[str, ...]) -> str:
+        value = table.get(key)
+        if value not in choices:
+            self.fail(key, f"must be one of {', '.join(choices)} (got {_show(value)})")
         return value
 
     def positive_number(self, table: dict[str, Any], key: str) -> float:

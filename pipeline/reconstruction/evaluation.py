@@ -22,6 +22,7 @@ from pipeline.core.errors import InputError
 from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_keys, mpjpe_mm
 from pipeline.core.midi import Notes, piano_roll
 from pipeline.core.npz_io import read_npz
+from pipeline.core.rigid import apply_rigid, invert_rigid, rigid_problem, rotation_angle_deg
 from pipeline.data.capture import Capture, load_capture
 from pipeline.data.layout import (
     FILTERED_FILE,
@@ -30,6 +31,7 @@ from pipeline.data.layout import (
     KEYPOINTS3D_FILE,
     PLANTED_OUTLIERS_FILE,
     TRUE_JOINTS_FILE,
+    TRUE_REGISTRATION_FILE,
     TRUE_SYNC_FILE,
     ground_truth_file,
     results_file,
@@ -90,6 +92,69 @@ def _ground_truth(root: Path) -> dict[str, Any] | None:
             name: np.asarray(array, dtype=bool) for name, array in read_npz(outliers_path).items()
         }
     return {"joints": joints, "sync": sync, "outliers": outliers}
+
+
+#: The point of the piano frame (m) where the registration's position error is measured: the
+#: middle of the keyboard's playing surface.
+KEYBOARD_CENTRE_M = (0.0, 0.075, 0.0)
+
+
+def registration_report(
+    path: str | os.PathLike[str], *, capture: Capture | None = None
+) -> dict[str, Any]:
+    """The piano registration's figures (beside the contract's object, which they do not join):
+    the session's unit, the median residual of ``registration.json`` (mm), and for a
+    synthetic session the registered keyboard's error against the true pose: its centre's
+    distance (mm) and the rotation (degrees)."""
+    from pipeline.reconstruction.registration import read_registration
+
+    capture = load_capture(path) if capture is None else capture
+    root = capture.session.root
+    found = read_registration(root)
+    residual = found.get("median_residual_mm") if isinstance(found, dict) else None
+    report = {
+        "units": capture.session.units or "m",
+        "median_residual_mm": residual if _is_number(residual) else None,
+        "translation_error_mm": None,
+        "rotation_error_deg": None,
+    }
+    if ground_truth_file(root, TRUE_JOINTS_FILE).parent.is_dir():
+        truth = _true_pose(ground_truth_file(root, TRUE_REGISTRATION_FILE))
+        error = capture.session.world_to_piano @ invert_rigid(truth)  # piano to piano
+        centre = np.asarray(KEYBOARD_CENTRE_M)
+        moved = apply_rigid(error, centre) - centre
+        report["translation_error_mm"] = 1000 * float(np.linalg.norm(moved))
+        report["rotation_error_deg"] = rotation_angle_deg(error)
+    return report
+
+
+def registration_lines(report: dict[str, Any]) -> list[str]:
+    """:func:`registration_report` as lines for a person."""
+    line = f"{'piano registration':<22}units {report['units']}"
+    if report["median_residual_mm"] is not None:
+        line += f", onsets {report['median_residual_mm']:.1f} mm from their keys (median)"
+    if report["translation_error_mm"] is not None:
+        line += (
+            f"; {report['translation_error_mm']:.2f} mm and "
+            f"{report['rotation_error_deg']:.2f} deg from the truth"
+        )
+    return [line]
+
+
+def _true_pose(path: Path) -> NDArray[np.float64]:
+    """``ground_truth/registration.json``'s ``world_to_piano`` (4, 4); the identity without it
+    (the generator's calibration is in the piano frame)."""
+    if not path.is_file():
+        return np.eye(4)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as error:
+        raise InputError(path, f"cannot be read as JSON ({type(error).__name__})") from None
+    value = data.get("world_to_piano") if isinstance(data, dict) else None
+    problem = rigid_problem(value) if value is not None else "needs 'world_to_piano' (4x4)"
+    if problem is not None:
+        raise InputError(path, f"'world_to_piano' {problem}")
+    return np.asarray(value, dtype=np.float64)
 
 
 def _true_sync(path: Path) -> dict[str, Any]:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+import cv2
 import numpy as np
 import torch
 from numpy.typing import NDArray
@@ -38,8 +39,9 @@ from pipeline.core.metrics import key_press_scores_during_notes, motion_pressed_
 from pipeline.core.midi import Notes, clip_pedals, cut_window, read_midi, write_midi
 from pipeline.core.piano import GRAND, KEY_COUNT, key_under_point, press_depth
 from pipeline.core.progress import Progress, no_progress
+from pipeline.core.rigid import invert_rigid, rigid_from
 from pipeline.core.skeleton import FINGERTIPS, SIDES
-from pipeline.data.calibration import Calibration, Camera, save_calibration
+from pipeline.data.calibration import METRES_PER_UNIT, Calibration, Camera, save_calibration
 from pipeline.data.layout import (
     CALIBRATION_FILE,
     GROUND_TRUTH_DIR,
@@ -49,6 +51,7 @@ from pipeline.data.layout import (
     RESULTS_DIR,
     SESSION_FILE,
     TRUE_JOINTS_FILE,
+    TRUE_REGISTRATION_FILE,
     TRUE_SYNC_FILE,
     ground_truth_file,
 )
@@ -80,6 +83,12 @@ class ViewRenderer(Protocol):
 RendererFactory = Callable[[Camera, list[NDArray[np.int64]], int], ViewRenderer]
 
 
+#: What ``demo --world`` takes.
+WORLDS = ("piano", "board")
+#: The unit of a ``--world board`` calibration, as anipose writes a board square's.
+BOARD_UNITS = "mm"
+
+
 @dataclass(frozen=True)
 class DemoOptions:
     """What ``main.py demo`` takes (the contract's flags)."""
@@ -93,6 +102,10 @@ class DemoOptions:
     miss_rate: float = 0.05
     outlier_rate: float = 0.03
     video: bool = True
+    #: ``"piano"``: the calibration's world is the piano frame, in metres; ``"board"``: as a lab
+    #: calibrates with a board (a random rigid frame, in millimetres, the unit unstated), the
+    #: true pose in ``ground_truth/registration.json``.
+    world: str = "piano"
 
     def check(self) -> None:
         """Raise :class:`InputError` for values no session can be made from."""
@@ -109,6 +122,7 @@ class DemoOptions:
             (0 <= self.miss_rate < 1, "--miss-rate must lie in [0, 1)"),
             (0 <= self.outlier_rate < 1, "--outlier-rate must lie in [0, 1)"),
             (self.seed >= 0, "--seed must not be negative"),
+            (self.world in WORLDS, f"--world must be one of {', '.join(WORLDS)}"),
         ]
         for ok, problem in problems:
             if not ok:
@@ -377,7 +391,7 @@ def _write_all(
     frame_counts = {c: frames + math.ceil(offsets[c]) for c in calibration.names}
     with_video = options.video and make_renderer is not None
     (folder / "ground_truth").mkdir()
-    save_calibration(folder / CALIBRATION_FILE, calibration)
+    _save_calibration_in_world(folder, calibration, options)
     midi_notes = notes.shifted(-midi_offset_s)
     # MIDI time starts at 0 (the recorder's start): presses before it are clipped there.
     midi_sustain = clip_pedals(sustain, midi_offset_s, frames / FPS, shift_s=-midi_offset_s)
@@ -409,6 +423,31 @@ def _write_all(
             progress.part(0.35, 0.99),
         )
     _write_session_json(folder, calibration.names, offsets, midi_offset_s, with_video, options)
+
+
+def _save_calibration_in_world(folder: Path, calibration: Calibration, options) -> None:
+    """The calibration as the session holds it: in the piano frame, or in a board's frame in
+    millimetres with the true pose beside the ground truth."""
+    if options.world == "piano":
+        save_calibration(folder / CALIBRATION_FILE, calibration)
+        return
+    piano_to_board = _board_frame(options.seed)
+    scale = 1.0 / METRES_PER_UNIT[BOARD_UNITS]
+    board = calibration.in_frame(piano_to_board).in_frame(np.eye(4), scale)
+    save_calibration(folder / CALIBRATION_FILE, board)
+    truth = {"world_to_piano": invert_rigid(piano_to_board).tolist(), "units": BOARD_UNITS}
+    _write_json(ground_truth_file(folder, TRUE_REGISTRATION_FILE), truth)
+
+
+def _board_frame(seed: int) -> NDArray[np.float64]:
+    """``(4, 4)`` piano to board: any rotation, the board's origin within a metre of the keys.
+
+    Its own random stream, so that the rest of the session is the same in either world."""
+    rng = np.random.default_rng([seed, 0xB0A2D])
+    axis = rng.normal(size=3)
+    angle = rng.uniform(0.0, np.pi)
+    rotation, _ = cv2.Rodrigues(axis / np.linalg.norm(axis) * angle)
+    return rigid_from(rotation.T, rng.uniform(-1.0, 1.0, 3))
 
 
 def _write_detections(
@@ -466,6 +505,7 @@ def _write_session_json(folder: Path, cameras, offsets, midi_offset_s, with_vide
             "noise_px": options.noise_px,
             "miss_rate": options.miss_rate,
             "outlier_rate": options.outlier_rate,
+            "world": options.world,
         },
     }
     _write_json(folder / SESSION_FILE, data)

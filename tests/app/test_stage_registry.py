@@ -110,4 +110,4 @@ def test_the_registry_refuses_a_stage_twice_or_before_what_it_needs():
         STAGES.register(Stage("fit", "x.npz", _toy_inputs, _count_frames))
     with pytest.raises(ValueError, match="needs 'nothing'"):
         STAGES.register(Stage("later", "x.npz", _toy_inputs, _count_frames, needs="nothing"))
-    assert STAGES.names == ("sync", "triangulate", "filter", "fit", "ik")
+    assert STAGES.names == ("sync", "register", "triangulate", "filter", "fit", "ik")

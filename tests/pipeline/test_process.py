@@ -15,7 +15,7 @@ from pipeline.reconstruction.sync import UnsyncedError
 from pipeline.stages import STAGES
 from tests.test_cli import run_main
 
-AFTER_SYNC = ["triangulate", "filter", "fit", "ik"]
+AFTER_SYNC = ["register", "triangulate", "filter", "fit", "ik"]
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def test_a_noisy_session_meets_its_targets(tmp_path):
 def test_a_second_run_skips_what_is_up_to_date(processed):
     session, _ = processed
     outcomes = process_session(session, AFTER_SYNC)
-    assert [o.status for o in outcomes] == ["up to date"] * 4
+    assert [o.status for o in outcomes] == ["up to date"] * 5
 
 
 def test_changing_an_offset_makes_triangulation_and_what_follows_stale(processed, tmp_path):
