@@ -63,6 +63,8 @@ PALM_ANCHORS_PER_LAYER = 2
 PALM_KEYPOINTS = 7
 PALM_SCORE_CLIP = 100.0
 PALM_NMS_IOU = 0.3
+#: Palm tiles (not MediaPipe's, see MediaPipeHands): neighbours overlap by this share of a side.
+PALM_TILE_OVERLAP = 0.25
 # -- palm_detection_detection_to_roi.pbtxt -------------------------------------------------
 PALM_WRIST, PALM_MIDDLE_MCP = 0, 2
 PALM_ROI_SCALE = 2.6
@@ -343,6 +345,39 @@ def weighted_nms(palms: Palms, iou: float = PALM_NMS_IOU) -> Palms:
     return Palms(np.array(boxes), np.array(keypoints), np.array(scores))
 
 
+def palm_tiles(image_size: tuple[int, int], side_px: int) -> np.ndarray:
+    """``(T, 5)`` square regions of ``side_px`` (at most the frame's shorter side) covering it.
+
+    Neighbours overlap by at least :data:`PALM_TILE_OVERLAP` of their side, so that a hand up
+    to that size lies whole in one of them. Regions are normalized ``(xc, yc, w, h, 0)``.
+    """
+    width, height = image_size
+    side = float(min(side_px, width, height))
+
+    def starts(length: int) -> np.ndarray:
+        if length <= side:
+            return np.zeros(1)
+        count = math.ceil((length - side) / (side * (1.0 - PALM_TILE_OVERLAP))) + 1
+        return np.linspace(0.0, length - side, count)
+
+    return np.array(
+        [
+            [(x + side / 2) / width, (y + side / 2) / height, side / width, side / height, 0.0]
+            for y in starts(height)
+            for x in starts(width)
+        ]
+    )
+
+
+def region_to_frame(palms: Palms, region: np.ndarray) -> Palms:
+    """Palms normalized to an upright ``region`` (5,) -> normalized to the frame."""
+    xc, yc, w, h, _ = region
+    origin = np.array([xc - w / 2, yc - h / 2])
+    scale = np.array([w, h])
+    boxes = np.concatenate([palms.boxes[:, :2] * scale + origin, palms.boxes[:, 2:] * scale], 1)
+    return Palms(boxes, palms.keypoints * scale + origin, palms.scores)
+
+
 def remove_letterbox(palms: Palms, padding: np.ndarray) -> Palms:
     """DetectionLetterboxRemovalCalculator: input-normalized palms -> frame-normalized."""
     left, top, right, bottom = padding
@@ -398,6 +433,11 @@ class MediaPipeHands:
         ``None`` (CUDA when onnxruntime has it), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
     static_image_mode
         Palm detection on every frame, no tracking (``solutions.hands``' option of that name).
+    palm_tile_px
+        ``None`` (MediaPipe's way): palm detection sees the whole frame, shrunk to 192 px, where
+        the hands of a camera that sees the whole keyboard are some 20 px and often missed.
+        A side in frame pixels: it also sees overlapping squares of that side
+        (:func:`palm_tiles`), each shrunk to 192 px. Not MediaPipe's: its results differ.
     min_detection_confidence, min_tracking_confidence
         The palm score and the hand-presence score below which nothing is kept.
     """
@@ -409,6 +449,7 @@ class MediaPipeHands:
         *,
         device: str | None = None,
         static_image_mode: bool = False,
+        palm_tile_px: int | None = None,
         min_detection_confidence: float = DEFAULT_MIN_DETECTION_CONFIDENCE,
         min_tracking_confidence: float = DEFAULT_MIN_TRACKING_CONFIDENCE,
     ) -> None:
@@ -421,6 +462,7 @@ class MediaPipeHands:
         self._check_landmark_model()
         self.palm_session = _open_session(Path(palm_model or PALM_MODEL), device)
         self.static_image_mode = static_image_mode
+        self.palm_tile_px = palm_tile_px
         self.min_detection_confidence = min_detection_confidence
         self.min_tracking_confidence = min_tracking_confidence
         self.tracked: list[np.ndarray] = []
@@ -451,14 +493,31 @@ class MediaPipeHands:
         return hands
 
     def detect_palms(self, frame: np.ndarray) -> Palms:
-        """Palms in a ``(H, W, 3)`` uint8 RGB frame, normalized to it, best first."""
+        """Palms in a ``(H, W, 3)`` uint8 RGB frame, normalized to it, best first.
+
+        The whole frame, letterboxed, as MediaPipe; with ``palm_tile_px`` also the squares of
+        :func:`palm_tiles`, all in one batch, their palms merged by the same weighted NMS.
+        """
         height, width = frame.shape[:2]
-        whole = np.array([0.5, 0.5, 1.0, 1.0, 0.0])
-        matrix, padding = rect_crop_matrix(whole, (width, height), PALM_INPUT_PX)
-        crop = warp_crop(frame, matrix, PALM_INPUT_PX, replicate=False)
-        regressors, logits = self.palm_session.run(None, {"image": to_tensor(crop[None])})
-        palms = decode_palms(regressors[0], logits[0], self.min_detection_confidence)
-        return remove_letterbox(weighted_nms(palms), padding)
+        regions = [np.array([0.5, 0.5, 1.0, 1.0, 0.0])]
+        if self.palm_tile_px is not None:
+            regions += list(palm_tiles((width, height), self.palm_tile_px))
+        maps = [rect_crop_matrix(r, (width, height), PALM_INPUT_PX) for r in regions]
+        crops = np.stack([warp_crop(frame, m, PALM_INPUT_PX, replicate=False) for m, _ in maps])
+        regressors, logits = self.palm_session.run(None, {"image": to_tensor(crops)})
+        found = []
+        for k, (region, (_, padding)) in enumerate(zip(regions, maps, strict=True)):
+            palms = decode_palms(regressors[k], logits[k], self.min_detection_confidence)
+            found.append(region_to_frame(remove_letterbox(weighted_nms(palms), padding), region))
+        if len(found) == 1:
+            return found[0]
+        return weighted_nms(
+            Palms(
+                np.concatenate([p.boxes for p in found]),
+                np.concatenate([p.keypoints for p in found]),
+                np.concatenate([p.scores for p in found]),
+            )
+        )
 
     def landmarks(self, frame: np.ndarray, rects: Sequence[np.ndarray]) -> list[Hand]:
         """Run the landmark model on the ``rects`` of a frame, all in one batch."""

@@ -27,6 +27,7 @@ from pipeline.reconstruction.mediapipe_hands import (
     Palms,
     hands_to_keypoints,
     landmarks_rect,
+    palm_tiles,
     rect_crop_matrix,
     ssd_anchors,
     weighted_nms,
@@ -42,6 +43,10 @@ TRACKING_STEP_PX = 0.05
 TRACKING_DRIFT_PX = 2.0
 #: The same frames through an H.264 video (crf 12): median joint distance per hand.
 COMPRESSED_PX = 5.0
+#: A hand found in a tile rather than in MediaPipe's whole image: median joint distance
+#: (measured: 1.3 and 2.6 px; another palm input gives another region, and the landmark model
+#: is sensitive to its region, see test_tracking_on_its_own_stays_with_mediapipe).
+TILED_PX = 4.0
 #: The converted model against TFLite on the same input, pixels of the 224 px input.
 CONVERSION_PX = 1e-3
 MAX_MODEL_MIB = 20
@@ -271,3 +276,33 @@ def test_detect_without_a_model_runs_the_built_in_detector(tmp_path, expected):
             gap = np.linalg.norm(xy[f] - pixels, axis=-1)  # (2, 21), against both sides
             # the video's compression moves them (measured: 0.9-2.2 px, hands some 50 px long)
             assert np.median(gap, axis=-1).min() < COMPRESSED_PX
+
+
+def test_palm_tiles_cover_the_frame_overlapping():
+    tiles = palm_tiles((1280, 720), 480)
+    assert tiles.shape == (8, 5)  # 4 across, 2 down
+    np.testing.assert_allclose(tiles[:, 2:4], [[480 / 1280, 480 / 720]] * 8)
+    left = (tiles[:, 0] - tiles[:, 2] / 2) * 1280
+    np.testing.assert_allclose(sorted(set(left.round(6))), [0, 800 / 3, 1600 / 3, 800])
+    assert palm_tiles((300, 300), 480).tolist() == [[0.5, 0.5, 1.0, 1.0, 0.0]]
+
+
+def test_palm_tiles_find_hands_too_small_for_the_whole_frame(expected):
+    """A stored cut pasted small into a large dark frame: MediaPipe's whole-frame palm detection
+    sees its hands at 192/1200 of their size and misses them; tiles of the cut's size find
+    them, and the landmarks land where MediaPipe put them on the cut itself."""
+    cut = distinct_labels_still(expected)
+    index = next(i for i, labels in enumerate(expected["still_labels"]) if len(set(labels)) == 2)
+    frame = np.full((640, 1200, 3), 40, np.uint8)
+    x0, y0 = 600, 300
+    frame[y0 : y0 + cut.shape[0], x0 : x0 + cut.shape[1]] = cut
+    whole = MediaPipeHands(device="cpu", static_image_mode=True)
+    assert whole.process(frame) == []
+    tiled = MediaPipeHands(device="cpu", static_image_mode=True, palm_tile_px=cut.shape[1])
+    hands = tiled.process(frame)
+    assert len(hands) == 2
+    want = expected["still_landmarks"][index] * [cut.shape[1], cut.shape[0]] + [x0, y0]
+    for hand in hands:
+        pixels = hand.landmarks[:, :2] * [1200, 640]
+        gaps = [np.median(np.linalg.norm(pixels - w, axis=-1)) for w in want]
+        assert min(gaps) < TILED_PX
