@@ -219,6 +219,8 @@ class MainWindow(QMainWindow):
             for stage, menu in self.stage_menus.items()
         }
         self.load_pose_action = self._action("Load Piano &Pose…", self.load_piano_pose)
+        self.hand_pose_action = self._action("Register Piano by &Hand…", self.register_by_hand)
+        self.units_action = self._action("Calibration &Units…", self.choose_units)
         self.clear_pose_action = self._action("&Clear Piano Pose", self.clear_piano_pose)
         self.evaluate_action = self._action("&Evaluate", self.run_evaluate, "Ctrl+E")
         self.run_all_action = self._action("&Run All", self.run_all, "Ctrl+R")
@@ -256,13 +258,13 @@ class MainWindow(QMainWindow):
             self.import_keypoints_action,
             *self.stage_actions.values(), self.evaluate_action, self.run_all_action,
             self.annotate_action, self.play_action, *self.step_actions,
-            self.load_pose_action, self.clear_pose_action,
+            self.load_pose_action, self.clear_pose_action, self.hand_pose_action, self.units_action,
         ]  # fmt: skip
         # What writes into the session folder: disabled on a read-only document.
         self._writing_actions = [
             self.save_action, self.sync_action, self.detect_action, self.import_keypoints_action,
             *self.stage_actions.values(), self.evaluate_action, self.run_all_action,
-            self.load_pose_action, self.clear_pose_action,
+            self.load_pose_action, self.clear_pose_action, self.hand_pose_action, self.units_action,
         ]  # fmt: skip
 
     def _build_menus(self) -> None:
@@ -291,8 +293,10 @@ class MainWindow(QMainWindow):
         for action in self.stage_actions.values():
             pipeline_menu.addAction(action)
             if action is self.stage_actions.get("register"):
+                pipeline_menu.addAction(self.hand_pose_action)
                 pipeline_menu.addAction(self.load_pose_action)
                 pipeline_menu.addAction(self.clear_pose_action)
+                pipeline_menu.addAction(self.units_action)
         pipeline_menu.addAction(self.evaluate_action)
         pipeline_menu.addSeparator()
         pipeline_menu.addAction(self.run_all_action)
@@ -718,6 +722,45 @@ class MainWindow(QMainWindow):
         self.document.set_piano_frame(frame, "Load Piano Pose")
         self.statusBar().showMessage(f"Piano pose loaded from {path}")
         return True
+
+    def register_by_hand(self):
+        """Open the dialog that fits the pose to key corners clicked in the views; while it is
+        open, a click in a view picks the chosen corner there."""
+        from app.piano_registration import ManualRegistrationDialog
+
+        dialog = ManualRegistrationDialog(self.document, parent=self)
+        self.camera_grid.set_picking(True)
+        self.camera_grid.imageClicked.connect(dialog.add_click)
+        dialog.marksChanged.connect(self.camera_grid.set_marks)
+
+        def closed() -> None:
+            self.camera_grid.set_picking(False)
+            self.camera_grid.set_marks({})
+            self.camera_grid.imageClicked.disconnect(dialog.add_click)
+
+        dialog.finished.connect(closed)
+        dialog.show()
+        return dialog
+
+    def choose_units(self, units: str | None = None) -> None:
+        """Say the calibration's unit (mm, cm, m): one undoable edit, which forgets a pose
+        found in another unit (the register stage finds it again)."""
+        from PySide6.QtWidgets import QInputDialog
+
+        from pipeline.data.calibration import METRES_PER_UNIT
+        from pipeline.data.session import PianoFrame
+
+        session = self.document.session
+        if units is None:
+            choices = list(METRES_PER_UNIT)
+            current = choices.index(session.units or "m")
+            units, ok = QInputDialog.getItem(
+                self, "Calibration units", "The calibration's length unit:", choices, current, False
+            )
+            if not ok:
+                return
+        if units != (session.units or "m"):
+            self.document.set_piano_frame(PianoFrame(units, None, None), "Set Calibration Units")
 
     def clear_piano_pose(self) -> None:
         """Forget the keyboard's pose (the register stage then finds it again)."""

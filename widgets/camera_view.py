@@ -476,7 +476,9 @@ class _KeyboardItem(QGraphicsItem):
         self._path = QPainterPath()
         self._pen = QPen(KEYBOARD_COLOR, 1.0)
         self._pen.setCosmetic(True)
+        self._mark_pen = _pen(REPROJECTED_COLOR, 2.0)
         self.polylines: list[np.ndarray] = []
+        self.marks: list[tuple[float, float, str]] = []
 
     def set_polylines(self, polylines: Sequence[np.ndarray]) -> None:
         """``(P, 2)`` image pixels each; a NaN point breaks its polyline."""
@@ -496,13 +498,34 @@ class _KeyboardItem(QGraphicsItem):
         self._path = path
         self._changed()
 
+    def set_marks(self, marks: Sequence[tuple[float, float, str]]) -> None:
+        self.prepareGeometryChange()
+        self.marks = [(float(x), float(y), str(text)) for x, y, text in marks]
+        self._changed()
+
     def boundingRect(self) -> QRectF:
-        return self._path.boundingRect().adjusted(-2, -2, 2, 2)
+        rect = self._path.boundingRect()
+        for x, y, _text in self.marks:
+            rect = rect.united(QRectF(x - 400, y - 400, 800, 800))
+        return rect.adjusted(-2, -2, 2, 2)
 
     def paint(self, painter: QPainter, option: QStyleOptionGraphicsItem, widget=None) -> None:
         painter.setPen(self._pen)
         painter.setBrush(Qt.BrushStyle.NoBrush)
         painter.drawPath(self._path)
+        if not self.marks:
+            return
+        # Marks keep their size on screen: drawn in device coordinates at the mapped point.
+        to_screen = painter.transform()
+        painter.save()
+        painter.resetTransform()
+        painter.setPen(self._mark_pen)
+        for x, y, text in self.marks:
+            at = to_screen.map(QPointF(x, y))
+            painter.drawLine(QLineF(at.x() - 6, at.y(), at.x() + 6, at.y()))
+            painter.drawLine(QLineF(at.x(), at.y() - 6, at.x(), at.y() + 6))
+            painter.drawText(QPointF(at.x() + 8, at.y() - 8), text)
+        painter.restore()
 
 
 class _OverlayItem(QGraphicsItem):
@@ -676,6 +699,8 @@ class CameraView(QGraphicsView):
         ``'clear'`` the override.
     titleDoubleClicked(str camera)
         The camera's name label was double-clicked (the grid maximizes the view).
+    imageClicked(str camera, float x, float y)
+        While picking (:meth:`set_picking`), a click (not a drag) at image pixel ``(x, y)``.
 
     Notes
     -----
@@ -687,6 +712,7 @@ class CameraView(QGraphicsView):
     detectionClicked = Signal(str, int, int)
     overrideRequested = Signal(str, int, int, str)
     titleDoubleClicked = Signal(str)
+    imageClicked = Signal(str, float, float)
 
     #: Zoom limits, relative to the scale that fits the image in the view.
     MIN_ZOOM, MAX_ZOOM = 0.5, 40.0
@@ -710,6 +736,7 @@ class CameraView(QGraphicsView):
         self._pan_from: QPoint | None = None
         self._pan_moved = False
         self._residual_line_px = RESIDUAL_LINE_PX
+        self._picking = False
         self._chips = _Chips()
         self._setup_view()
         self._build_scene()
@@ -922,6 +949,18 @@ class CameraView(QGraphicsView):
         self._keyboard_item.setVisible(bool(visible))
         self._refresh()
 
+    def set_picking(self, picking: bool) -> None:
+        """Clicks pick image points (:attr:`imageClicked`) instead of joints; a cross cursor."""
+        self._picking = bool(picking)
+        if picking:
+            self.viewport().setCursor(Qt.CursorShape.CrossCursor)
+        else:
+            self.viewport().unsetCursor()
+
+    def set_marks(self, marks: Sequence[tuple[float, float, str]]) -> None:
+        """Small labelled crosses at image pixels (the corners picked so far)."""
+        self._keyboard_item.set_marks(marks)
+
     @property
     def keyboard_visible(self) -> bool:
         return self._keyboard_item.isVisible()
@@ -1090,7 +1129,7 @@ class CameraView(QGraphicsView):
         if event.button() != Qt.MouseButton.LeftButton:
             super().mousePressEvent(event)
             return
-        hit = self.joint_at(event.position())
+        hit = None if self._picking else self.joint_at(event.position())
         if hit is not None:
             self.select_joint(*hit)
             self.detectionClicked.emit(self._camera, *hit)
@@ -1112,10 +1151,13 @@ class CameraView(QGraphicsView):
 
     def mouseReleaseEvent(self, event: QMouseEvent) -> None:
         if event.button() == Qt.MouseButton.LeftButton and self._pan_from is not None:
-            if not self._pan_moved:
+            if not self._pan_moved and self._picking:
+                point = self.mapToScene(event.position().toPoint())
+                self.imageClicked.emit(self._camera, float(point.x()), float(point.y()))
+            elif not self._pan_moved:
                 self.clear_selection()  # a click on nothing
             self._pan_from = None
-            self.viewport().unsetCursor()
+            self.set_picking(self._picking)  # the picking cursor back, or none
         event.accept()
 
     def mouseDoubleClickEvent(self, event: QMouseEvent) -> None:
@@ -1308,6 +1350,8 @@ class CameraGrid(QWidget):
     -------
     detectionClicked(str camera, int hand, int joint)
         Re-emitted from the views.
+    imageClicked(str camera, float x, float y)
+        A click in a view while picking (:meth:`set_picking`).
     overrideRequested(str camera, int hand, int joint, str verdict)
         Re-emitted from the views; ``verdict`` is 'in', 'out' or 'clear'.
     frameShown(int common_frame)
@@ -1317,6 +1361,7 @@ class CameraGrid(QWidget):
     """
 
     detectionClicked = Signal(str, int, int)
+    imageClicked = Signal(str, float, float)
     overrideRequested = Signal(str, int, int, str)
     frameShown = Signal(int)
     focusChanged = Signal(str)
@@ -1349,6 +1394,7 @@ class CameraGrid(QWidget):
         self._layout.setSpacing(3)
         for view in self._views.values():
             view.detectionClicked.connect(self.detectionClicked)
+            view.imageClicked.connect(self.imageClicked)
             view.overrideRequested.connect(self.overrideRequested)
             view.titleDoubleClicked.connect(self.toggle_focus)
         escape = QShortcut(QKeySequence(Qt.Key.Key_Escape), self)
@@ -1432,6 +1478,16 @@ class CameraGrid(QWidget):
     def set_keyboard_visible(self, visible: bool) -> None:
         for view in self._views.values():
             view.set_keyboard_visible(visible)
+
+    def set_picking(self, picking: bool) -> None:
+        """Clicks in every view pick image points (:attr:`imageClicked`), not joints."""
+        for view in self._views.values():
+            view.set_picking(picking)
+
+    def set_marks(self, marks: Mapping[str, Sequence[tuple[float, float, str]]]) -> None:
+        """``{camera: [(x, y, label)]}`` picked points to draw; a camera not named draws none."""
+        for camera, view in self._views.items():
+            view.set_marks(marks.get(camera, []))
 
     def set_keyboard_outlines(self, outlines: Mapping[str, Sequence[np.ndarray]]) -> None:
         """``{camera: polylines}`` (see :meth:`CameraView.set_keyboard_outline`); a camera not

@@ -828,3 +828,109 @@ def read_registration(session_root: str | os.PathLike[str]) -> dict[str, Any] | 
     if not path.is_file():
         return None
     return json_limits.loads(path.read_text(encoding="utf-8"), path)
+
+
+# ----------------------------------------------------------------------------------------------
+# By hand: corners of keys clicked in two or more views
+
+
+#: The corners a person may click, each a key's top surface corner at rest: ``(key name, side,
+#: end)``. The front corners lie on one line; a black key's or a back corner leaves it.
+LANDMARKS: tuple[tuple[str, str, str], ...] = (
+    ("A0", "left", "front"),
+    ("C8", "right", "front"),
+    ("C4", "left", "front"),
+    ("C#4", "left", "front"),
+    ("F#4", "left", "front"),
+    ("A0", "left", "back"),
+    ("C8", "right", "back"),
+)
+
+
+def landmark_name(landmark: tuple[str, str, str]) -> str:
+    """``("A0", "left", "front")`` -> ``"A0 front left"``."""
+    key, side, end = landmark
+    return f"{key} {end} {side}"
+
+
+def landmark_point(landmark: tuple[str, str, str], geometry: PianoGeometry = GRAND):
+    """``(3,)`` the corner in the piano frame (m): a key's top surface at rest (a white key's
+    front is its full width; a black key's front stands where the black keys begin)."""
+    from pipeline.core.piano import LOWEST_PITCH, pitch_name
+
+    key_name_, side, end = landmark
+    names = [pitch_name(LOWEST_PITCH + k) for k in range(88)]
+    x0, x1, y0, y1, _, z1 = geometry.key_boxes[names.index(key_name_)]
+    return np.array([x0 if side == "left" else x1, y0 if end == "front" else y1, z1])
+
+
+#: Clicked corners whose spacing differs from the keys' by more than this factor are refused.
+CLICK_SCALE_FACTOR = 1.25
+
+
+def _check_click_scale(world: NDArray, piano: NDArray) -> None:
+    """Refuse clicks whose spacing says the calibration is in another unit than assumed."""
+    i, j = np.triu_indices(len(piano), 1)
+    ratio = np.median(
+        np.linalg.norm(world[i] - world[j], axis=1) / np.linalg.norm(piano[i] - piano[j], axis=1)
+    )
+    if not np.isfinite(ratio):
+        raise InputError(None, "a corner could not be triangulated from its clicks")
+    if abs(math.log10(ratio)) <= math.log10(CLICK_SCALE_FACTOR):
+        return
+    likely = min(METRES_PER_UNIT, key=lambda u: abs(math.log10(ratio * METRES_PER_UNIT[u])))
+    raise InputError(
+        None,
+        f"the corners lie {ratio:.3g} times as far apart as the keys' corners: the "
+        f"calibration's unit looks like {likely}; set it first (Calibration Units)",
+    )
+
+
+def pose_from_clicks(
+    calibration: Calibration,
+    clicks: Mapping[tuple[str, str, str], Mapping[str, tuple[float, float]]],
+    geometry: PianoGeometry = GRAND,
+) -> tuple[NDArray[np.float64], dict[tuple[str, str, str], float]]:
+    """The keyboard's pose from corners clicked in the camera views.
+
+    Parameters
+    ----------
+    calibration
+        The cameras in their own world, in metres (:attr:`Capture.world_calibration`).
+    clicks
+        ``{landmark: {camera: (x, y) distorted pixels}}``; a landmark needs two views.
+    geometry
+        The keyboard.
+
+    Returns
+    -------
+    ``(4, 4)`` world to piano, and each landmark's residual (m) after the fit.
+
+    Raises
+    ------
+    InputError
+        Fewer than three corners seen twice, or all of them on one line (the front corners).
+    """
+    from pipeline.reconstruction.triangulation import triangulate
+
+    chosen = [mark for mark, views in clicks.items() if len(views) >= 2]
+    if len(chosen) < 3:
+        raise InputError(None, "click at least three corners, each in two or more views")
+    names = list(calibration.names)
+    xy = np.full((len(names), len(chosen), 2, 21, 2), np.nan)
+    score = np.zeros((len(names), len(chosen), 2, 21))
+    for i, mark in enumerate(chosen):
+        for camera, pixel in clicks[mark].items():
+            xy[names.index(camera), i, 0, 0] = pixel
+            score[names.index(camera), i, 0, 0] = 1.0
+    world = triangulate(xy, score, calibration, threshold_px=1e6).xyz[:, 0, 0]
+    piano = np.stack([landmark_point(mark, geometry) for mark in chosen])
+    spread = np.linalg.svd(piano - piano.mean(axis=0), compute_uv=False)
+    if spread[1] < 0.01:
+        raise InputError(
+            None, "the corners clicked lie on one line: add a black key's or a back corner"
+        )
+    _check_click_scale(world, piano)
+    pose = fit_rigid(world, piano)
+    residuals = np.linalg.norm(apply_rigid(pose, world) - piano, axis=1)
+    return pose, dict(zip(chosen, residuals.tolist(), strict=True))

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from PySide6.QtCore import Qt
 
 pytest.importorskip("pytestqt")
 
@@ -93,3 +94,56 @@ def test_the_keyboard_overlay_can_be_hidden(window_on, board_copy):
     assert not view.keyboard_visible
     action.setChecked(True)
     assert view.keyboard_visible
+
+
+def test_corners_clicked_in_the_views_register_the_piano(qtbot, window_on, board_copy):
+    from pipeline.core.rigid import apply_rigid, invert_rigid
+    from pipeline.reconstruction.registration import LANDMARKS, landmark_point
+
+    window = window_on(board_copy)
+    expected, truth = true_outlines(board_copy)
+    dialog = window.register_by_hand()
+    calibration = load_calibration(board_copy / "calibration.toml")
+    board_from_piano = invert_rigid(np.asarray(truth["world_to_piano"]))
+    assert not dialog.fit()  # nothing clicked yet: said in the dialog, no pose
+    assert "three corners" in dialog.result_label.text()
+
+    def click_corners():
+        for row, landmark in enumerate(LANDMARKS[:4]):
+            dialog.corner_list.setCurrentRow(row)
+            corner_mm = 1000 * apply_rigid(board_from_piano, landmark_point(landmark))
+            for camera in ("cam0", "cam1", "cam3"):
+                view = window.camera_grid.view(camera)
+                x, y = calibration[camera].project(corner_mm)
+                # A click where the corner is seen, as a person would make it on the view.
+                point = view.mapFromScene(x, y)
+                qtbot.mouseClick(view.viewport(), Qt.MouseButton.LeftButton, pos=point)
+
+    click_corners()
+    # The session does not say its unit yet: the clicks' spacing does, and the fit says so.
+    assert not dialog.fit() and "looks like mm" in dialog.result_label.text()
+    dialog.close()
+    window.choose_units("mm")
+    dialog = window.register_by_hand()
+    click_corners()
+    assert len(dialog.clicks) == 4
+    assert all(len(views) == 3 for views in dialog.clicks.values())
+    assert len(window.camera_grid.view("cam1")._keyboard_item.marks) == 4
+    assert dialog.fit() and "Residuals" in dialog.result_label.text()
+    dialog.apply_button.click()
+    session = window.document.session
+    assert session.piano_registration == "manual"
+    assert window.document.undo_stack.undoText() == "Register Piano by Hand"
+    # Clicks land on whole view pixels, which are a fraction of an image pixel.
+    assert outline_distance_px(window.camera_grid.view("cam2"), expected["cam2"]) < 3.0
+    dialog.close()
+    assert not window.camera_grid.view("cam0")._keyboard_item.marks
+
+
+def test_saying_the_unit_forgets_the_pose_and_undoes(window_on, board_copy):
+    window = window_on(board_copy)
+    window.choose_units("mm")
+    assert window.document.session.units == "mm"
+    assert window.document.undo_stack.undoText() == "Set Calibration Units"
+    window.document.undo_stack.undo()
+    assert window.document.session.units is None

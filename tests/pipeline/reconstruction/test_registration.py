@@ -205,3 +205,29 @@ def test_demo_writes_a_board_session_with_its_true_pose(tmp_path):
     seen = in_piano.project(joints)
     assert np.isfinite(seen).all() and rotation_angle_deg(pose) > 1.0
     assert "units" not in json.loads((out / "session.json").read_text())
+
+
+def test_clicked_corners_give_the_pose_and_bad_clicks_are_refused(piano_session):
+    from pipeline.reconstruction.registration import LANDMARKS, landmark_point, pose_from_clicks
+
+    calibration = load_calibration(piano_session / "calibration.toml")
+    rng = np.random.default_rng(0)
+
+    def clicks(landmarks, views=("cam0", "cam2", "cam4")):
+        return {
+            mark: {
+                c: tuple(calibration[c].project(landmark_point(mark)) + rng.normal(0, 0.3, 2))
+                for c in views
+            }
+            for mark in landmarks
+        }
+
+    pose, residuals = pose_from_clicks(calibration, clicks(LANDMARKS[:5]))
+    assert pose_errors(pose, np.eye(4))[0] <= 2.0 and max(residuals.values()) < 0.003
+    with pytest.raises(InputError, match="on one line"):
+        pose_from_clicks(calibration, clicks(LANDMARKS[:3]))  # three front corners
+    with pytest.raises(InputError, match="three corners"):
+        pose_from_clicks(calibration, clicks(LANDMARKS[:4], views=("cam1",)))
+    in_mm = calibration.in_frame(np.eye(4), 1000.0)
+    with pytest.raises(InputError, match="looks like mm"):
+        pose_from_clicks(in_mm, clicks(LANDMARKS[:5]))
