@@ -14,8 +14,9 @@ construction:
 A finger that has no note for a while returns to its place in the hand (the hand's lateral
 position plus the finger's natural offset), hovering. So does a finger between two quick notes
 when the hand leaps away and back in between (its place in the hand then lies beyond
-``TouchParams.follow_keys`` of both keys): it travels with the hand, as a pianist's idle fingers
-do, instead of reaching for a key two octaves from the others.
+``TouchParams.follow_keys`` white keys of both keys, half the hand's reach, as the
+articulation counts a leap): it travels with the hand, as a pianist's idle fingers do, instead
+of reaching for a key two octaves from the others.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ class TouchParams:
     idle_s: float = 0.25
     precise_s: float = 0.025
     rest_step_s: float = 0.05
-    follow_keys: float = 1.5
+    follow_keys: float = 4.0
     follow_step_s: float = 0.02
     hand_lead_s: float = 0.06
     hand_smooth_s: float = 0.05
@@ -126,7 +127,15 @@ def hand_targets(
         rest = centre + np.array([natural[f], 0.0, 0.0])
         rest[:, 2] = touch.rest_z
         keys = _finger_keyframes(
-            onset_s[mine], offset_s[mine], key[mine], velocity[mine], times_s, rest, touch, geometry
+            onset_s[mine],
+            offset_s[mine],
+            key[mine],
+            velocity[mine],
+            times_s,
+            rest,
+            touch,
+            geometry,
+            follow_m=touch.follow_keys * touch.finger_spacing * hand_scale,
         )
         tips[:, f - 1] = _interpolate(keys, times_s)
         pressing[:, f - 1] = _pressing(times_s, onset_s[mine], offset_s[mine], touch)
@@ -173,8 +182,12 @@ def _chord_mean(onset_s, values, window_s: float = 0.03) -> NDArray[np.float64]:
     return (sums / counts)[groups]
 
 
-def _finger_keyframes(onset_s, offset_s, key, velocity, times_s, rest, touch, geometry):
-    """(K, 4) keyframes ``t, x, y, z`` of one finger: its strokes, and rest between them."""
+def _finger_keyframes(
+    onset_s, offset_s, key, velocity, times_s, rest, touch, geometry, *, follow_m: float
+):
+    """(K, 4) keyframes ``t, x, y, z`` of one finger: its strokes, and rest between them (or
+    travel with the hand, where it leaps farther than ``follow_m`` metres from the finger's
+    keys: :func:`_travel_frames`)."""
     frames: list[tuple[float, float, float, float]] = []
     busy_until = -np.inf
     # A finger cannot press a key before releasing the previous one: clip overlapping holds.
@@ -189,7 +202,7 @@ def _finger_keyframes(onset_s, offset_s, key, velocity, times_s, rest, touch, ge
         if stroke[0][0] - busy_until > touch.idle_s:
             frames += _rest_frames(busy_until, stroke[0][0], times_s, rest, touch)
         elif i > 0:
-            frames += _travel_frames(frames[-1], stroke[0], times_s, rest, touch)
+            frames += _travel_frames(frames[-1], stroke[0], times_s, rest, touch, follow_m)
         frames += stroke
         busy_until = stroke[-1][0]
     frames += _rest_frames(busy_until, np.inf, times_s, rest, touch)
@@ -242,17 +255,16 @@ def _rest_frames(start, end, times_s, rest, touch: TouchParams):
     return [(float(t), *map(float, p)) for t, p in zip(sample_t, positions, strict=True)]
 
 
-def _travel_frames(last, first, times_s, rest, touch: TouchParams):
+def _travel_frames(last, first, times_s, rest, touch: TouchParams, follow_m: float):
     """Keyframes carrying an idle finger with its hand between two quick strokes.
 
     ``last`` is the previous stroke's last keyframe and ``first`` the next one's first, each
     ``(t, x, y, z)`` (seconds, metres). When the hand leaps away in between (the finger's place
-    in the hand, ``rest`` (F, 3) metres on ``times_s``, lies farther than
-    ``TouchParams.follow_keys`` white keys from both keys at some frame), the finger keeps its
-    lateral offset from that place, going over from the offset it leaves with to the one it
-    arrives with, one keyframe every ``follow_step_s``; its depth and height go straight from
-    one keyframe to the other (both clear of the keys). None otherwise: the finger keeps to
-    its keys.
+    in the hand, ``rest`` (F, 3) metres on ``times_s``, lies farther than ``follow_m`` metres
+    from both keys at some frame), the finger keeps its lateral offset from that place, going
+    over from the offset it leaves with to the one it arrives with, one keyframe every
+    ``follow_step_s``; its depth and height go straight from one keyframe to the other (both
+    clear of the keys). None otherwise: the finger keeps to its keys.
     """
     start, end = last[0], first[0]
     inside = (times_s > start) & (times_s < end)
@@ -260,7 +272,7 @@ def _travel_frames(last, first, times_s, rest, touch: TouchParams):
         return []
     place = rest[inside, 0]
     away = np.minimum(np.abs(place - last[1]), np.abs(place - first[1]))
-    if np.max(away) <= touch.follow_keys * touch.finger_spacing:
+    if np.max(away) <= follow_m:
         return []
     step = min(touch.follow_step_s, (end - start) / 3)
     t = np.arange(start + step, end - step / 2, step)
