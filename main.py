@@ -105,10 +105,14 @@ def build_parser() -> argparse.ArgumentParser:
     corpus.set_defaults(handler=_corpus)
 
     detect = commands.add_parser(
-        "detect", help="detect 2D hand keypoints in the videos with an ONNX model"
+        "detect", help="detect 2D hand keypoints in the videos (built-in MediaPipe Hands)"
     )
     detect.add_argument("session")
-    detect.add_argument("--model", required=True, metavar="ONNX", help="hand keypoint model")
+    detect.add_argument(
+        "--model",
+        metavar="ONNX",
+        help="a hand keypoint model of your own (default: the built-in MediaPipe Hands)",
+    )
     detect.add_argument("--detector", metavar="ONNX", help="whole-frame detector for crop models")
     detect.add_argument("--cameras", metavar="A,B", help="cameras to detect in (default: all)")
     detect.add_argument("--device", help="cpu, cuda or cuda:N (default: CUDA when available)")

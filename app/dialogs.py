@@ -42,9 +42,10 @@ DEVICES = (("Automatic (CUDA when present)", None), ("CPU", "cpu"), ("CUDA", "cu
 
 @dataclass(frozen=True)
 class DetectOptions:
-    """What to detect with: the model, an optional whole-frame detector, cameras, device."""
+    """What to detect with: the model (``None``: the built-in MediaPipe Hands), an optional
+    whole-frame detector, cameras, device."""
 
-    model: str
+    model: str | None
     detector: str | None
     cameras: tuple[str, ...]
     device: str | None
@@ -157,7 +158,7 @@ class DetectDialog(_FormDialog):
         form = QFormLayout()
         self.model_field = PathField("Choose a hand keypoint model", "ONNX models (*.onnx)")
         self.model_field.edit.setText(model)
-        self.model_field.edit.setPlaceholderText("keypoint model (.onnx)")
+        self.model_field.edit.setPlaceholderText("built-in MediaPipe Hands, or a model (.onnx)")
         self.detector_field = PathField(
             "Choose a whole-frame hand detector", "ONNX models (*.onnx)"
         )
@@ -194,10 +195,10 @@ class DetectDialog(_FormDialog):
 
     def problem(self) -> str:
         model, detector = self.model_field.path, self.detector_field.path
-        if not model:
-            return "Choose a keypoint model."
-        if not Path(model).is_file():
+        if model and not Path(model).is_file():
             return f"{model}: no such file."
+        if detector and not model:
+            return "A hand detector goes with a keypoint model: the built-in one has its own."
         if detector and not Path(detector).is_file():
             return f"{detector}: no such file."
         if not any(box.isChecked() for box in self.camera_boxes.values()):
@@ -207,7 +208,7 @@ class DetectDialog(_FormDialog):
     def options(self) -> DetectOptions:
         cameras = tuple(name for name, box in self.camera_boxes.items() if box.isChecked())
         return DetectOptions(
-            model=self.model_field.path,
+            model=self.model_field.path or None,
             detector=self.detector_field.path or None,
             cameras=cameras,
             device=self.device_box.currentData(),

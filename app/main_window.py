@@ -1074,7 +1074,7 @@ class MainWindow(QMainWindow):
         if not dialogs.accepted(dialog):
             return
         options = dialog.options()
-        self.settings.setValue("detect/model", options.model)
+        self.settings.setValue("detect/model", options.model or "")
         self.settings.setValue("detect/detector", options.detector or "")
         self._start(
             "Detect",

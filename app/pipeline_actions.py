@@ -184,14 +184,14 @@ def _evaluation_line(report: dict[str, Any]) -> str:
 
 def detect(
     capture: Capture,
-    model_path: str,
+    model_path: str | None,
     detector_path: str | None,
     cameras: list[str] | None,
     device: str | None,
     progress: Progress,
 ) -> ActionResult:
-    """Detect 2D hand keypoints in the videos of ``cameras`` (all: ``None``) with an ONNX model;
-    the other cameras keep theirs."""
+    """Detect 2D hand keypoints in the videos of ``cameras`` (all: ``None``) with an ONNX model
+    (``None``: the built-in MediaPipe Hands); the other cameras keep theirs."""
     from pipeline.data.keypoints2d import merge_keypoints2d
     from pipeline.reconstruction.detect import run_detection
 

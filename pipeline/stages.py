@@ -247,19 +247,17 @@ def sync_inputs(capture: Capture) -> dict[str, str]:
     inputs = {str(p.name): file_fingerprint(p) for p in videos}
     inputs["midi"] = file_fingerprint(session.midi_path)
     inputs["calibration"] = file_fingerprint(session.calibration_path)
-    inputs["sound_source"] = value_fingerprint(_sound_source_cm(capture))
+    inputs["piano_frame"] = value_fingerprint(_piano_frame_state(capture))
     return inputs
 
 
-def _sound_source_cm(capture: Capture) -> list[float]:
-    """Where sync's sound source lies among the cameras (cm, rounded): the registration moves
-    it (the sound's travel time to each camera), a refinement of a millimetre does not."""
-    from pipeline.core.rigid import apply_rigid, invert_rigid
-    from pipeline.reconstruction.sync import SyncOptions
-
-    source = SyncOptions().sound_source_m
-    in_world = apply_rigid(invert_rigid(capture.session.world_to_piano), source)
-    return np.round(100 * in_world).tolist()
+def _piano_frame_state(capture: Capture) -> list[Any]:
+    """What of the piano frame sync's travel-time correction depends on: the unit, and whether
+    (and how) the keyboard was registered. Registering moves the sound source from wherever the
+    board's frame put it to the keys, so sync runs again; a refinement by millimetres does not
+    matter to it (0.003 ms a millimetre) and does not."""
+    session = capture.session
+    return [session.units or "m", session.piano_pose is not None, session.piano_registration]
 
 
 def sync_parameters(_capture: Capture) -> dict[str, Any]:
@@ -388,7 +386,7 @@ def _keep_manual_pose(context: StageContext) -> StageReport | None:
 def _run_register(context: StageContext, progress: Progress) -> StageReport:
     from pipeline.data.session import pose_rows, save_session
     from pipeline.reconstruction.registration import (
-        TooFewOnsets,
+        RegistrationError,
         register_capture,
         write_registration,
     )
@@ -400,9 +398,10 @@ def _run_register(context: StageContext, progress: Progress) -> StageReport:
     context.cache["keypoints2d"] = keypoints
     try:
         registration = register_capture(context.capture, keypoints, progress=progress)
-    except TooFewOnsets as few:
-        # A short take cannot say where the keyboard is: later stages use the session's frame.
-        return StageReport(Outcome.KEPT, (f"{few}; kept the session's piano frame",))
+    except RegistrationError as failed:
+        # Reported, not used: the later stages go on in the session's frame as it is (a short
+        # take, or detections too poor to find the keys, say nothing against it).
+        return StageReport(Outcome.KEPT, (f"{failed}; kept the session's piano frame",))
     write_registration(context.root, registration)
     session = context.capture.session
     lines = [registration.units.line(session.calibration), *registration.summary_lines()]

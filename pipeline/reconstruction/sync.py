@@ -1095,16 +1095,27 @@ def onset_lag(
     return coarse_lag_s + float(np.median(diff[close])), int(close.sum())
 
 
+#: A camera of a piano rig stands within this distance (m) of the keys.
+MAX_SOUND_DISTANCE_M = 20.0
+
+
 def _acoustic_delays(inputs: SyncInputs, options: SyncOptions) -> dict[str, float]:
-    """The sound's travel time (s) from the piano to each camera (0 without correction)."""
+    """The sound's travel time (s) from the piano to each camera (0 without correction).
+
+    A calibration whose cameras stand farther than :data:`MAX_SOUND_DISTANCE_M` from the
+    keyboard is not in the piano frame in metres yet (a board's frame in millimetres, before the
+    register stage): it gets no correction, and ``process`` syncs again once it is registered.
+    """
     if not options.acoustic_correction:
         return {name: 0.0 for name in inputs.cameras}
     source = np.asarray(options.sound_source_m, dtype=np.float64)
-    return {
+    distances = {
         name: float(np.linalg.norm(inputs.calibration[name].center - source))
-        / options.speed_of_sound_m_s
         for name in inputs.cameras
     }
+    if max(distances.values(), default=0.0) > MAX_SOUND_DISTANCE_M:
+        return {name: 0.0 for name in inputs.cameras}
+    return {name: distance / options.speed_of_sound_m_s for name, distance in distances.items()}
 
 
 def _display(track: _Track | None) -> dict[str, Any]:

@@ -20,7 +20,10 @@ def model(tmp_path):
 def test_detect_needs_an_existing_model(qtbot, tmp_path, model):
     dialog = DetectDialog(CAMERAS, dict.fromkeys(CAMERAS, True))
     qtbot.addWidget(dialog)
-    assert not dialog.ok_enabled and "Choose a keypoint model" in dialog.problem_label.text()
+    assert dialog.ok_enabled and dialog.options().model is None  # the built-in detector
+    dialog.detector_field.edit.setText(str(model))
+    assert not dialog.ok_enabled and "goes with a keypoint model" in dialog.problem_label.text()
+    dialog.detector_field.edit.setText("")
     dialog.model_field.edit.setText(str(tmp_path / "missing.onnx"))
     assert not dialog.ok_enabled and "no such file" in dialog.problem_label.text()
     dialog.model_field.edit.setText(str(model))

@@ -175,8 +175,12 @@ def test_notes_the_hands_do_not_play_leave_no_keyboard_found(piano_session, tmp_
         Notes(notes.onset_s, notes.offset_s, shuffled, notes.velocity),
     )
     result = run_main("process", str(tmp_path / "board"), "--stages", "register")
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert "no keyboard found" in result.stderr.strip().splitlines()[-1]
+    # Reported, not used: the session keeps its frame and the stage says why in one line.
+    assert result.returncode == 0 and "Traceback" not in result.stderr
+    found = [line for line in result.stderr.splitlines() if "no keyboard found" in line]
+    assert len(found) == 1 and "kept the session's piano frame" in found[0]
+    assert load_session(tmp_path / "board").piano_pose is None
+    assert read_registration(tmp_path / "board") is None
 
 
 def test_a_pose_set_by_hand_is_kept(piano_session, tmp_path):
@@ -231,3 +235,22 @@ def test_clicked_corners_give_the_pose_and_bad_clicks_are_refused(piano_session)
     in_mm = calibration.in_frame(np.eye(4), 1000.0)
     with pytest.raises(InputError, match="looks like mm"):
         pose_from_clicks(in_mm, clicks(LANDMARKS[:5]))
+
+
+def test_sync_corrects_no_travel_time_for_a_calibration_not_in_metres(piano_session):
+    from pipeline.data.capture import load_capture
+    from pipeline.reconstruction.sync import SyncInputs, SyncOptions, _acoustic_delays
+    from pipeline.stages import load_keypoints
+
+    capture = load_capture(piano_session)
+    inputs = SyncInputs.of(capture, load_keypoints(capture))
+    delays = _acoustic_delays(inputs, SyncOptions())
+    assert all(0.5e-3 < d < 10e-3 for d in delays.values())  # cameras a few metres away
+    in_mm = capture.calibration.in_frame(np.eye(4), 1000.0)
+    far = _acoustic_delays(
+        SyncInputs.of(
+            type(capture)(capture.session, in_mm, capture.performance), load_keypoints(capture)
+        ),
+        SyncOptions(),
+    )
+    assert set(far.values()) == {0.0}
