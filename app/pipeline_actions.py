@@ -79,10 +79,12 @@ def stages(
 ) -> ActionResult:
     """Run pipeline stages on the document as edited (``force``: even when up to date;
     ``keep_sync``: triangulate even where an offset could not be trusted)."""
+    from pipeline.data.results import file_fingerprint
     from pipeline.process import describe, process_session
     from pipeline.reconstruction.sync import UnsyncedError
     from pipeline.stages import Outcome
 
+    before = file_fingerprint(capture.session.json_path)
     try:
         outcomes = process_session(
             capture.session.root,
@@ -96,8 +98,10 @@ def stages(
     except UnsyncedError as refused:
         return _refused(refused)
     ran = any(outcome.status == Outcome.RAN for outcome in outcomes)
-    registered = any(o.stage == "register" and o.status == Outcome.RAN for o in outcomes)
-    frame = _saved_piano_frame(capture) if registered else None
+    # A stage that saved session.json (the register stage: the unit and the pose it found)
+    # saved the snapshot with its own changes: the document takes the piano frame from there.
+    saved = file_fingerprint(capture.session.json_path) != before
+    frame = _saved_piano_frame(capture) if saved else None
     return ActionResult(tuple(describe(outcomes)), results_changed=ran, piano_frame=frame)
 
 

@@ -106,8 +106,11 @@ def run_piece(name: str, midi: str | None, seed: int, seconds: float, full: bool
         )
         if stages is None:
             f1, mpjpe = figures(board)
-            line += f"; F1 after IK {f1:.4f} ({f1 - f1_piano:+.4f}), MPJPE {mpjpe:.2f} mm"
-            line += f" ({mpjpe - mpjpe_piano:+.2f})"
+            if f1 is None or mpjpe is None:
+                line += f"; F1 after IK {f1}, MPJPE {mpjpe} (not reconstructed)"
+            else:
+                line += f"; F1 after IK {f1:.4f} ({f1 - f1_piano:+.4f}), MPJPE {mpjpe:.2f} mm"
+                line += f" ({mpjpe - mpjpe_piano:+.2f})"
         print(line, flush=True)
 
 

@@ -400,8 +400,16 @@ def _run_register(context: StageContext, progress: Progress) -> StageReport:
         registration = register_capture(context.capture, keypoints, progress=progress)
     except RegistrationError as failed:
         # Reported, not used: the later stages go on in the session's frame as it is (a short
-        # take, or detections too poor to find the keys, say nothing against it).
-        return StageReport(Outcome.KEPT, (f"{failed}; kept the session's piano frame",))
+        # take, or detections too poor to find the keys, say nothing against it); a unit told
+        # from the hands holds without the pose.
+        lines = [f"{failed}; kept the session's piano frame"]
+        session = context.capture.session
+        if failed.units is not None and failed.units.units != (session.units or "m"):
+            session.units = failed.units.units
+            save_session(session)
+            context.reload()
+            lines.insert(0, failed.units.line(session.calibration))
+        return StageReport(Outcome.KEPT, tuple(lines))
     write_registration(context.root, registration)
     session = context.capture.session
     lines = [registration.units.line(session.calibration), *registration.summary_lines()]

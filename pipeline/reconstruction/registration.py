@@ -92,6 +92,11 @@ HOLD_SAMPLES = 4
 HOLD_SETTLE_S = 0.06
 #: ... to this long before the release (s).
 HOLD_RELEASE_S = 0.04
+#: How far (m) the black keys' strike points stand behind the white keys' (the lever that
+#: turns a height difference into the keyboard's tilt).
+BLACK_DEPTH_M = GRAND.target_fraction * (GRAND.white_key_length - GRAND.black_key_length)
+#: The least height noise (m) assumed of the onsets' fingertips when judging the tilt.
+TILT_NOISE_FLOOR_M = 0.001
 #: Frames spread over the recording that the unit's inference sees besides the onsets'.
 UNIT_FRAMES = 120
 #: Onsets enough to confirm that a calibration is in the piano frame already (not to refine it).
@@ -101,7 +106,13 @@ TYPICAL_CAMERA_SPACING_M = 1.2
 
 
 class RegistrationError(InputError):
-    """The keyboard could not be found: too many onsets far from their keys."""
+    """The keyboard could not be found: too many onsets far from their keys.
+
+    ``units`` is the calibration's unit when it was told before the pose failed (it holds on
+    its own), else ``None``.
+    """
+
+    units: UnitsChoice | None = None
 
 
 class TooFewOnsets(RegistrationError):
@@ -134,6 +145,9 @@ class RegistrationOptions:
         only through the black keys, 46 mm behind the white keys' strike points), so on
         synthetic sessions in the piano frame it lowers the median by up to 0.4 mm while
         turning the keyboard by up to a degree; an offset of 2 mm raises it by more than 1 mm.
+    max_tilt_sigma_deg
+        A pose is used when the onsets fix the keyboard's tilt about its own axis to within
+        this (degrees, one standard deviation, from the black and white keys' onsets).
     hypotheses
         RANSAC hypotheses per step.
     seed
@@ -151,6 +165,7 @@ class RegistrationOptions:
     max_median_residual_m: float = 0.008
     identity_margin_m: float = 0.001
     min_identity_share: float = 0.95
+    max_tilt_sigma_deg: float = 1.0
     hypotheses: int = 2000
     seed: int = 0
 
@@ -285,9 +300,13 @@ def register_capture(
     progress(0.4, "triangulating the fingertips at the onsets")
     tips, held = view.fingertips(world)
     progress(0.7, "fitting the keyboard")
-    found = register_piano(
-        tips, onsets.pitch, world, options, held=held, source=session.calibration_path
-    )
+    try:
+        found = register_piano(
+            tips, onsets.pitch, world, options, held=held, source=session.calibration_path
+        )
+    except RegistrationError as failed:
+        failed.units = units
+        raise
     return Registration(
         found.world_to_piano,
         units,
@@ -534,7 +553,40 @@ def register_piano(
             f"{100 * options.min_inlier_share:.0f}% within tolerance): check the unit, the sync "
             "and the keypoints, or set the piano's pose by hand",
         )
+    if not kept:
+        _check_determined(pose, fit, tips, targets, pitch, calibration, options, source)
     return _Fit(pose, len(tips), fit.inliers, fit.residuals, kept)
+
+
+def _check_determined(pose, fit: _Score, tips, targets, pitch, calibration, options, source):
+    """Refuse a pose the onsets do not fix: the keyboard's tilt about its own axis is seen only
+    through the black keys (their strike points stand 46 mm behind the white keys'), so notes
+    nearly all on white keys leave it free, up to turning the keyboard over; and the cameras
+    look down on the keys."""
+    from pipeline.core.piano import is_black_pitch
+
+    rows = np.flatnonzero(fit.inliers)
+    black = np.asarray(is_black_pitch(pitch[rows]))
+    dz = (apply_rigid(pose, tips[rows, fit.chosen[rows]]) - targets[rows])[:, 2]
+    sigma_z = max(float(np.std(dz)), TILT_NOISE_FLOOR_M)
+    black_count, white_count = int(black.sum()), int((~black).sum())
+    sigma = (
+        math.degrees(sigma_z * math.sqrt(1 / black_count + 1 / white_count) / BLACK_DEPTH_M)
+        if black_count and white_count
+        else math.inf
+    )
+    if sigma > options.max_tilt_sigma_deg:
+        raise RegistrationError(
+            source,
+            f"no keyboard found: {black_count} of {len(rows)} onsets are on black keys, too few "
+            f"to tell the keyboard's tilt (+-{sigma:.1f} deg; at most "
+            f"{options.max_tilt_sigma_deg:g}): set the piano's pose by hand or load one",
+        )
+    heights = apply_rigid(pose, calibration.centers())[:, 2]
+    if np.median(heights) <= 0:
+        raise RegistrationError(
+            source, "no keyboard found: the best fit puts the cameras below the keys"
+        )
 
 
 def _spread_enough(pitch, options: RegistrationOptions) -> bool:

@@ -165,9 +165,10 @@ class TriangulationResult:
         detected = np.isfinite(self.reproj_error)
         inlier_error = np.where(self.inliers, self.reproj_error, np.nan)
         median = np.nanmedian(inlier_error) if np.isfinite(inlier_error).any() else np.nan
+        used = self.inliers[detected].mean() if detected.any() else 0.0
         return [
             f"{np.isfinite(self.xyz[..., 0]).mean():.1%} of joints triangulated, "
-            f"{self.inliers[detected].mean():.1%} of detections used as inliers, median "
+            f"{used:.1%} of detections used as inliers, median "
             f"reprojection error {median:.2f} px",
             *self.warnings,
         ]

@@ -254,3 +254,23 @@ def test_sync_corrects_no_travel_time_for_a_calibration_not_in_metres(piano_sess
         SyncOptions(),
     )
     assert set(far.values()) == {0.0}
+
+
+def test_notes_on_white_keys_alone_leave_the_tilt_unknown_and_are_not_used(tmp_path):
+    from pipeline.synthetic.demo import DemoOptions, write_demo_session
+
+    white = [0, 2, 4, 5, 7, 9, 11]
+    pitches = [48 + 12 * (i // 7) + white[i % 7] for i in range(15)]  # C3 to C5, white keys
+    onsets = np.arange(len(pitches) * 2) * 0.25
+    scale = pitches + pitches[::-1]
+    midi = tmp_path / "white.mid"
+    write_midi(midi, Notes(onsets, onsets + 0.22, scale, 80))
+    piano = tmp_path / "piano"
+    write_demo_session(piano, DemoOptions(piece=str(midi), seconds=8.0, video=False, seed=9))
+    reexpress(piano, tmp_path / "board", random_rigid(71), "mm")
+    outcomes = process_session(tmp_path / "board", ["register"])
+    assert outcomes[0].status == "kept"
+    assert "units inferred as mm" in outcomes[0].lines[0]  # the unit holds without the pose
+    assert "on black keys, too few to tell the keyboard's tilt" in outcomes[0].lines[1]
+    session = load_session(tmp_path / "board")
+    assert session.piano_pose is None and session.units == "mm"
