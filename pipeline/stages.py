@@ -357,13 +357,21 @@ def sync_problems(context: StageContext) -> list[str]:
 # register
 
 
-def register_inputs(capture: Capture) -> dict[str, str]:
+def _detection_inputs(capture: Capture) -> dict[str, str]:
+    """What any stage that triangulates reads: the 2D keypoints, the cameras, the offsets."""
     session = capture.session
     keypoints = session.keypoints2d_path
     return {
         "keypoints2d": "missing" if keypoints is None else file_fingerprint(keypoints),
         "calibration": file_fingerprint(session.calibration_path),
         "offsets": value_fingerprint(session.sync.camera_offsets),
+    }
+
+
+def register_inputs(capture: Capture) -> dict[str, str]:
+    session = capture.session
+    return {
+        **_detection_inputs(capture),
         "midi": file_fingerprint(session.midi_path),
         "midi_offset": value_fingerprint(session.sync.midi_offset_s),
         "units": value_fingerprint(session.units),
@@ -431,11 +439,8 @@ def _run_register(context: StageContext, progress: Progress) -> StageReport:
 
 def triangulate_inputs(capture: Capture) -> dict[str, str]:
     session = capture.session
-    keypoints = session.keypoints2d_path
     return {
-        "keypoints2d": "missing" if keypoints is None else file_fingerprint(keypoints),
-        "calibration": file_fingerprint(session.calibration_path),
-        "offsets": value_fingerprint(session.sync.camera_offsets),
+        **_detection_inputs(capture),
         "overrides": value_fingerprint(session.extra.get("overrides")),
         "piano_frame": value_fingerprint([session.units, session.piano_pose]),
     }

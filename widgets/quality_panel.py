@@ -72,6 +72,16 @@ _REGISTRATION_ROWS = (
 )
 
 
+def _add_figure_rows(form: QFormLayout, rows, labels: dict[str, QLabel]) -> None:
+    """One selectable, right-aligned "n/a" label per ``(name, title)`` row, kept in ``labels``."""
+    for name, title in rows:
+        label = QLabel(_NA)
+        label.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+        label.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
+        labels[name] = label
+        form.addRow(title, label)
+
+
 def _number(value: Any) -> float:
     ok = isinstance(value, int | float) and not isinstance(value, bool)
     return float(value) if ok else math.nan
@@ -199,23 +209,12 @@ class QualityPanel(QWidget):
             ("camera_frames_max", "Camera sync error (max)"),
             ("midi_ms", "MIDI sync error"),
         )
-        for name, title in rows:
-            label = QLabel(_NA)
-            label.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
-            label.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
-            self.figure_labels[name] = label
-            form.addRow(title, label)
+        _add_figure_rows(form, rows, self.figure_labels)
         return box
 
     def _registration_box(self) -> QGroupBox:
         box = QGroupBox("Piano registration")
-        form = QFormLayout(box)
-        for name, title in _REGISTRATION_ROWS:
-            label = QLabel(_NA)
-            label.setAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
-            label.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
-            self.registration_labels[name] = label
-            form.addRow(title, label)
+        _add_figure_rows(QFormLayout(box), _REGISTRATION_ROWS, self.registration_labels)
         return box
 
     def set_registration(self, registration: Mapping[str, Any] | None) -> None:
