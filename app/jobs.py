@@ -19,6 +19,7 @@ Two ways to run one:
 from __future__ import annotations
 
 import atexit
+import contextlib
 import multiprocessing
 import queue
 import threading
@@ -105,7 +106,7 @@ class Job(QObject):
         return not self._thread.is_alive()
 
     def _report(self, fraction: float, message: str) -> None:
-        self.progressed.emit(fraction, message)
+        _emit(self.progressed, fraction, message)
 
     def _run(self) -> None:
         start = time.perf_counter()
@@ -123,12 +124,19 @@ class Job(QObject):
         self.seconds = time.perf_counter() - start
         kind, value = outcome
         if kind == _Report.CANCELLED:
-            self.cancelled.emit()
+            _emit(self.cancelled)
         elif kind == _Report.FAILED:
-            self.failed.emit(value)
+            _emit(self.failed, value)
         else:
-            self.succeeded.emit(value)
-        self.ended.emit()
+            _emit(self.succeeded, value)
+        _emit(self.ended)
+
+
+def _emit(signal, *args) -> None:
+    """Emit from the worker thread; a job whose owner was deleted meanwhile (the window closed
+    while it ran) has nobody left to tell, and its signals raise ``RuntimeError``."""
+    with contextlib.suppress(RuntimeError):
+        signal.emit(*args)
 
 
 # ----------------------------------------------------------------------------------------------
