@@ -96,9 +96,13 @@ def run_piece(name: str, midi: str | None, seed: int, seconds: float, full: bool
         truth = reexpress(piano, board, random_frame(seed * 10 + index), units)
         start = time.perf_counter()
         stages = None if (full or index == 0) else ["sync", "register"]
-        process_session(board, stages)
+        outcomes = process_session(board, stages)
         seconds_taken = time.perf_counter() - start
         session = load_session(board)
+        register = next(o for o in outcomes if o.stage == "register")
+        if register.status != "ran":
+            print(f"  {units:>2}: not registered: {register.lines[-1]}", flush=True)
+            continue
         mm, degrees = pose_error(session.world_to_piano, truth)
         line = (
             f"  {units:>2}: units found {session.units or 'm'}, {mm:.2f} mm, {degrees:.2f} deg "
