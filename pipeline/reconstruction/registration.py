@@ -165,7 +165,7 @@ class RegistrationOptions:
     max_median_residual_m: float = 0.008
     identity_margin_m: float = 0.001
     min_identity_share: float = 0.95
-    max_tilt_sigma_deg: float = 1.0
+    max_tilt_sigma_deg: float = 2.0
     hypotheses: int = 2000
     seed: int = 0
 
@@ -540,6 +540,9 @@ def register_piano(
     rng = np.random.default_rng(options.seed)
     start = np.eye(4) if kept else _ransac_pose(tips, targets, calibration, options, rng)
     pose, fit = _refine(start, tips, held, targets, options, geometry)
+    if not kept:
+        pose = _search_tilt(pose, tips, targets, options, geometry)
+        pose, fit = _refine(pose, tips, held, targets, options, geometry)
     if kept and _identity_explains(fit, _score(np.eye(4), tips, targets, options), options):
         pose, fit = np.eye(4), _score(np.eye(4), tips, targets, options)
     else:
@@ -661,6 +664,32 @@ def _refine(pose, tips, held, targets, options: RegistrationOptions, geometry, r
         if np.linalg.norm(step[:3, 3]) < 1e-6 and rotation_angle_deg(step) < 1e-4:
             break
     return pose, fit
+
+
+#: The tilts (degrees) tried about the keyboard's axis around a fitted pose: a pose tilted
+#: too far leaves the black keys' onsets off their keys, and the white keys' alone, on one line
+#: along the keys, cannot turn it back.
+TILT_SEARCH_DEG = np.arange(-30.0, 30.5, 1.0)
+
+
+def _search_tilt(pose, tips, targets, options: RegistrationOptions, geometry) -> NDArray:
+    """The pose turned about the white keys' strike line to the tilt that puts most onsets on
+    their keys."""
+    y, z = geometry.white_key_length * (1 - geometry.target_fraction), -geometry.press_threshold
+    best, best_key = pose, None
+    for degrees in TILT_SEARCH_DEG:
+        angle = math.radians(degrees)
+        c, s = math.cos(angle), math.sin(angle)
+        turn = rigid_from([[1, 0, 0], [0, c, -s], [0, s, c]], [0.0, 0.0, 0.0])
+        about_line = (
+            rigid_from(np.eye(3), [0.0, y, z]) @ turn @ rigid_from(np.eye(3), [0.0, -y, -z])
+        )
+        candidate = about_line @ pose
+        score = _score(candidate, tips, targets, options)
+        key = (int(score.inliers.sum()), -score.cost)
+        if best_key is None or key > best_key:
+            best, best_key = candidate, key
+    return best
 
 
 def _held_pairs(pose, fit: _Score, held, targets, options, geometry):
