@@ -277,7 +277,7 @@ def load_keypoint_model(
     if not path.is_file():
         raise InputError(path, "no such model file" if not path.exists() else "is not a file")
     sidecar = read_sidecar(path)
-    session = _open_session(path, device)
+    session = open_session(path, device)
     input_name, input_size, batch_size = _input_layout(path, session, sidecar)
     contract = ModelContract(kind="crop", input_size=input_size, output="heatmap")
     contract = _with_sidecar(contract, sidecar)
@@ -359,9 +359,19 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
-def _open_session(path: Path, device: str | None) -> ort.InferenceSession:
+def open_session(path: Path, device: str | None, *, spinning: bool = True) -> ort.InferenceSession:
+    """An onnxruntime session on ``device``; ``spinning=False`` keeps its worker threads from
+    spinning between runs (for small models run one after another on a busy machine).
+
+    Raises
+    ------
+    InputError
+        Naming ``path`` when onnxruntime cannot load it.
+    """
     options = ort.SessionOptions()
     options.log_severity_level = 3  # errors only: onnxruntime's warnings are not the user's
+    if not spinning:
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), options, providers=execution_providers(device))
     except InputError:

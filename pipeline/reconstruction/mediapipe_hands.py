@@ -47,8 +47,8 @@ from pipeline.data.video import VideoReader
 from pipeline.reconstruction.detect import (
     SAME_HAND_FRACTION,
     KeypointModel,
-    execution_providers,
     load_keypoint_model,
+    open_session,
 )
 
 RESOURCES = Path(__file__).resolve().parents[2] / "resources" / "mediapipe_hands"
@@ -585,15 +585,7 @@ def _open_session(path: Path, device: str | None) -> ort.InferenceSession:
     """
     if not path.is_file():
         raise InputError(path, "no such model (scripts/convert_mediapipe_hands.py makes it)")
-    options = ort.SessionOptions()
-    options.log_severity_level = 3  # errors only
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    try:
-        return ort.InferenceSession(str(path), options, providers=execution_providers(device))
-    except InputError:
-        raise
-    except Exception as error:  # onnxruntime raises its own exception types
-        raise InputError(path, f"not a usable ONNX model ({str(error).splitlines()[0]})") from None
+    return open_session(path, device, spinning=False)
 
 
 # --------------------------------------------------------------------------------------------
