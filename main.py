@@ -102,6 +102,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="tempo factors (2 plays twice as fast)",
     )
     corpus.add_argument("--workers", type=int, default=2, help="processes solving poses")
+    corpus.add_argument(
+        "--resume",
+        action="store_true",
+        help="go on with the unfinished corpus an interrupted run left for OUT (same settings)",
+    )
     corpus.set_defaults(handler=_corpus)
 
     detect = commands.add_parser(
@@ -304,6 +309,8 @@ def _corpus(args: argparse.Namespace) -> int:
         max_minutes=args.minutes,
         workers=args.workers,
         progress=Progress(_StderrProgress("corpus", step=0.02)),
+        resume=args.resume,
+        note=lambda line: print(f"main.py corpus: {line}", file=sys.stderr),
     )
     for warning in report.warnings:
         print(f"main.py corpus: {warning}", file=sys.stderr)
@@ -312,6 +319,11 @@ def _corpus(args: argparse.Namespace) -> int:
         print(
             f"corpus: {piece.piece_id} {piece.name}: {piece.seconds:.0f} s, {piece.notes} notes, "
             f"key-press F1 {f1}",
+            file=sys.stderr,
+        )
+    if report.resumed:
+        print(
+            f"main.py corpus: {report.resumed} of the pieces were written by the earlier run",
             file=sys.stderr,
         )
     print(

@@ -29,12 +29,16 @@ How a piece is made:
    ``f1_ground_truth``) is measured on the motion and stored in the report, in
    ``metadata.json`` and in ``motion.pkl``.
 
-Everything is written into a temporary folder beside ``root`` and moved into place at the end,
-so that a cancelled or failed run leaves nothing half written.
+Everything is written into a folder beside ``root`` (``.<name>.partial``) and moved into place at
+the end, so that ``root`` is never half written. Each piece goes into that folder atomically, and a
+record there lists the pieces written and the settings: a run that was cancelled, failed or killed
+after some pieces goes on from them with ``resume=True`` and the same settings, and writes the
+files an uninterrupted run writes.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import multiprocessing
@@ -42,9 +46,9 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -52,7 +56,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from pipeline.core.atomic import replace_folder
+from pipeline.core.atomic import atomic_path, process_alive, replace_folder
 from pipeline.core.errors import InputError
 from pipeline.core.hand_dofs import clamp_to_limits, dofs_to_rotations
 from pipeline.core.hand_model import HandModel
@@ -65,9 +69,12 @@ from pipeline.core.torch_threads import one_torch_thread
 from pipeline.data.dataset import (
     FPS,
     METADATA_FILE,
+    MIDI_FILE,
+    MOTION_FILE,
     STUDIO_KEY,
     ManoParams,
     PieceInfo,
+    read_metadata,
     write_metadata,
     write_piece,
 )
@@ -460,6 +467,9 @@ class CorpusReport:
         Processes that solved the poses.
     warnings
         One line each: pieces below :data:`MIN_F1`, notes dropped from sources.
+    resumed
+        Pieces an earlier run had written (``resume``); ``motion_s`` counts them, ``wall_s``
+        does not.
     """
 
     root: Path
@@ -468,6 +478,7 @@ class CorpusReport:
     wall_s: float
     workers: int
     warnings: tuple[str, ...] = field(default=())
+    resumed: int = 0
 
     @property
     def realtime_factor(self) -> float:
@@ -900,6 +911,8 @@ def write_corpus(
     solver: CorpusSolver = CORPUS_SOLVER,
     device: str | torch.device | None = None,
     progress: Progress | None = None,
+    resume: bool = False,
+    note: Callable[[str], None] | None = None,
 ) -> CorpusReport:
     """Perform every source and write the corpus in the FürElise dataset layout at ``root``.
 
@@ -928,7 +941,16 @@ def write_corpus(
         Where to solve: ``"cuda"`` solves every window in this process on the GPU (``workers``
         is then ignored); default the GPU when torch sees one, else the CPU.
     progress
-        Reports and cancellation; a cancelled run writes nothing.
+        Reports and cancellation. A cancelled run leaves ``root`` as it was; the pieces it
+        finished stay in the unfinished corpus beside it (``.<name>.partial``), for ``resume``.
+    resume
+        Go on with the unfinished corpus beside ``root`` (a cancelled, failed or killed run's),
+        skipping the pieces it holds; it must have been started with the same sources, seed,
+        hand scales, tempi, ``max_minutes`` and solver (``workers`` and ``device`` may differ).
+        A finished corpus at ``root`` with the same pieces is returned as it is. Without an
+        unfinished corpus, a run like any other.
+    note
+        ``note(line)`` hears what a resumed run found.
 
     Returns
     -------
@@ -937,8 +959,9 @@ def write_corpus(
     Raises
     ------
     InputError
-        ``root`` cannot be written, a value is out of range, there is nothing to play, or more
-        than 999 pieces would be made.
+        ``root`` cannot be written, a value is out of range, there is nothing to play, more
+        than 999 pieces would be made, an unfinished corpus is there without ``resume`` (or
+        another process is writing it), or ``resume`` finds one of other settings.
     """
     started = time.perf_counter()
     progress = progress or no_progress()
@@ -951,21 +974,16 @@ def write_corpus(
     jobs, warnings = _jobs(sources, tempi, hand_scales, max_minutes, seed)
     if len(jobs) > 999:
         raise InputError(root, f"{len(jobs)} pieces: the dataset layout holds at most 999")
-    temporary = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(temporary, 0o777 & ~umask)  # mkdtemp makes it private
-    try:
-        with one_torch_thread():
-            performer = _Performer(temporary, jobs, workers, solver, str(device), progress)
-            reports = performer.run()
-        progress(1.0 - _WRITE_FRACTION, "writing metadata")
-        infos = [_piece_info(job, report) for job, report in zip(jobs, reports, strict=True)]
-        write_metadata(temporary, infos)
-        replace_folder(temporary, root)
-    except BaseException:
-        shutil.rmtree(temporary, ignore_errors=True)
-        raise
+    record = _Record.of(jobs, seed, hand_scales, tempi, max_minutes, solver)
+    partial = _partial_folder(root)
+    finished = _finished_corpus(root, partial, jobs, resume)
+    if finished is not None:
+        (note or (lambda line: None))(f"{root}: finished already, {len(jobs)} pieces")
+        reports, resumed = finished, len(finished)
+    else:
+        reports, resumed = _perform_into(
+            partial, root, jobs, record, resume, workers, solver, device, progress, note
+        )
     warnings += [
         f"piece {r.piece_id} ({r.name}): key-press F1 {r.f1:.3f} is below {MIN_F1}"
         for r in reports
@@ -979,6 +997,244 @@ def write_corpus(
         wall_s=time.perf_counter() - started,
         workers=workers,
         warnings=tuple(warnings),
+        resumed=resumed,
+    )
+
+
+def _perform_into(
+    partial: Path, root: Path, jobs, record, resume, workers, solver, device, progress, note
+) -> tuple[list[PieceReport], int]:
+    """Write the pieces not yet in ``partial``, then the metadata; move ``partial`` to ``root``.
+
+    Returns every piece's report and how many of them an earlier run had written.
+    """
+    done = _open_partial(partial, root, record, resume)
+    if done and note is not None:
+        note(f"resuming {root}: {len(done)} of {len(jobs)} pieces written before")
+    try:
+        with one_torch_thread():
+            performer = _Performer(partial, jobs, workers, solver, str(device), progress)
+            reports = performer.run(done, lambda written: record.save(partial, written))
+        progress(1.0 - _WRITE_FRACTION, "writing metadata")
+        infos = [_piece_info(job, report) for job, report in zip(jobs, reports, strict=True)]
+        write_metadata(partial, infos)
+        (partial / _RECORD_FILE).unlink()
+        replace_folder(partial, root)
+    except BaseException:
+        # What was finished stays for a resumed run; a run that finished nothing leaves nothing.
+        if not _written_pieces(partial):
+            shutil.rmtree(partial, ignore_errors=True)
+        else:
+            record.save(partial, _saved_pieces(partial), pid=None)
+        raise
+    return reports, len(done)
+
+
+# ----------------------------------------------------------------------------------------------
+# Resuming
+
+
+_RECORD_FILE = ".corpus_progress.json"
+"""In the unfinished corpus: the settings, the pieces written and the process writing them."""
+
+
+def _partial_folder(root: Path) -> Path:
+    """Where the corpus for ``root`` is written until it is finished."""
+    return root.with_name(f".{root.name}.partial")
+
+
+@dataclass(frozen=True)
+class _Record:
+    """What an unfinished corpus was started with: its settings and the pieces they make."""
+
+    settings: dict[str, Any]
+    fingerprint: str
+
+    @classmethod
+    def of(cls, jobs, seed, hand_scales, tempi, max_minutes, solver) -> _Record:
+        settings = {
+            "seed": int(seed),
+            "hand scales": [float(s) for s in hand_scales],
+            "tempi": [float(t) for t in tempi],
+            "max minutes": None if max_minutes is None else float(max_minutes),
+            "pieces": len(jobs),
+            "solver": repr(solver),
+        }
+        return cls(settings, _fingerprint(jobs))
+
+    def save(self, partial: Path, pieces: dict[str, PieceReport], pid: int | None = -1) -> None:
+        """Write the record with ``pieces`` written (``pid`` -1: this process writes on)."""
+        data = {
+            "settings": self.settings,
+            "fingerprint": self.fingerprint,
+            "pid": os.getpid() if pid == -1 else pid,
+            "pieces": [asdict(pieces[k]) for k in sorted(pieces)],
+        }
+        with atomic_path(partial / _RECORD_FILE) as tmp:
+            tmp.write_text(json.dumps(data, indent=1), encoding="utf-8")
+
+    def difference(self, saved: dict[str, Any]) -> str:
+        """What differs from a saved record, in words; empty when nothing does."""
+        theirs = saved.get("settings", {})
+        for key, mine in self.settings.items():
+            if theirs.get(key) != mine:
+                return f"{key} {_shown(theirs.get(key))}, not {_shown(mine)}"
+        if saved.get("fingerprint") != self.fingerprint:
+            return "the same settings, other notes: the sources or the code that reads them changed"
+        return ""
+
+
+def _shown(value: Any) -> str:
+    if isinstance(value, list):
+        return ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value)
+    return str(value)
+
+
+def _fingerprint(jobs: Sequence[_Job]) -> str:
+    """A digest of every piece to make: names, variants, notes, hands, pedal, shapes, length."""
+    digest = hashlib.sha256()
+    for job in jobs:
+        head = (job.piece_id, job.score.name, job.score.source, job.tempo_factor, job.hand_scale)
+        digest.update(repr((head, job.subject_id, job.frames, job.sustain)).encode())
+        notes = job.notes
+        for array in (notes.onset_s, notes.offset_s, notes.pitch, notes.velocity, job.betas):
+            digest.update(np.ascontiguousarray(array).tobytes())
+        if job.hands is not None:
+            digest.update(np.ascontiguousarray(job.hands).tobytes())
+    return digest.hexdigest()
+
+
+def _read_record(partial: Path) -> dict[str, Any]:
+    try:
+        data = json.loads((partial / _RECORD_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _open_partial(partial: Path, root: Path, record: _Record, resume: bool):
+    """Make or reopen the unfinished corpus; the pieces it holds, by piece id.
+
+    Raises
+    ------
+    InputError
+        Another process writes it, it is there without ``resume``, or of other settings.
+    """
+    if not partial.exists():
+        partial.mkdir()
+        record.save(partial, {})
+        return {}
+    saved = _read_record(partial)
+    pid = saved.get("pid")
+    if isinstance(pid, int) and pid != os.getpid() and process_alive(pid):
+        raise InputError(partial, f"process {pid} is writing this corpus now")
+    count = len(_written_pieces(partial))
+    if count == 0:
+        # A run killed before its first piece: nothing to keep.
+        shutil.rmtree(partial)
+        return _open_partial(partial, root, record, resume)
+    if not resume:
+        raise InputError(
+            root,
+            f"an unfinished corpus of {count} pieces is in {partial}: resume it (--resume) "
+            "or remove that folder to start again",
+        )
+    problem = record.difference(saved)
+    if problem:
+        raise InputError(
+            partial,
+            f"cannot resume: this unfinished corpus has other settings ({problem}); "
+            "give its settings, or remove the folder to start again",
+        )
+    _remove_leftovers(partial)
+    done = _saved_pieces(partial)
+    record.save(partial, done)
+    return done
+
+
+def _written_pieces(partial: Path) -> list[str]:
+    """Piece folders holding both files (a piece is moved in whole, so it is complete)."""
+    if not partial.is_dir():
+        return []
+    return sorted(
+        p.name
+        for p in partial.iterdir()
+        if p.is_dir()
+        and p.name.isdigit()
+        and (p / MOTION_FILE).is_file()
+        and (p / MIDI_FILE).is_file()
+    )
+
+
+def _saved_pieces(partial: Path) -> dict[str, PieceReport]:
+    """The recorded reports of the pieces whose folders are there (others are made again)."""
+    written = set(_written_pieces(partial))
+    pieces = {}
+    for entry in _read_record(partial).get("pieces", []):
+        try:
+            report = PieceReport(**entry)
+        except TypeError:
+            continue
+        if report.piece_id in written:
+            pieces[report.piece_id] = report
+    return pieces
+
+
+def _remove_leftovers(partial: Path) -> None:
+    """Remove what a killed run left half made: pieces being built, unrecorded piece folders."""
+    recorded = {e.get("piece_id") for e in _read_record(partial).get("pieces", [])}
+    for path in partial.iterdir():
+        leftover = path.name.startswith(".") and path.name != _RECORD_FILE
+        unrecorded = path.is_dir() and path.name.isdigit() and path.name not in recorded
+        if path.is_dir() and (leftover or unrecorded):
+            shutil.rmtree(path, ignore_errors=True)
+
+
+def _finished_corpus(root: Path, partial: Path, jobs, resume: bool) -> list[PieceReport] | None:
+    """With ``resume``, the reports of a finished corpus at ``root`` that holds ``jobs``' pieces.
+
+    ``None`` when there is none to keep (no ``resume``, an unfinished corpus beside it, or no
+    corpus at ``root``).
+
+    Raises
+    ------
+    InputError
+        The finished corpus holds other pieces.
+    """
+    if not resume or partial.exists() or not _is_corpus(root):
+        return None
+    entries = read_metadata(root)
+    if len(entries) != len(jobs):
+        entries = []
+    reports = [_report_of(entry, job) for entry, job in zip(entries, jobs, strict=False)]
+    made = [(r.piece_id, r.name, r.source, r.tempo_factor, r.hand_scale) for r in reports]
+    wanted = [
+        (j.piece_id, _variant_name(j), j.score.source, j.tempo_factor, j.hand_scale) for j in jobs
+    ]
+    if made != wanted:
+        raise InputError(
+            root,
+            "cannot resume: it is a finished corpus of other pieces "
+            "(leave out --resume to replace it)",
+        )
+    return reports
+
+
+def _report_of(entry: PieceInfo, job: _Job) -> PieceReport:
+    """The report of a written piece, from its metadata (its length, unrounded, from ``job``)."""
+    studio = entry.extra[STUDIO_KEY]
+    return PieceReport(
+        piece_id=entry.piece_id,
+        name=entry.name,
+        source=studio["source"],
+        seconds=job.frames / FPS,
+        notes=studio["notes"],
+        f1=studio["f1_ground_truth"],
+        tempo_factor=studio["tempo_factor"],
+        hand_scale=studio["hand_scale"],
+        subject_id=entry.subject_id,
+        windows=studio["windows"],
+        windows_retried=studio["windows_retried"],
     )
 
 
@@ -1057,8 +1313,16 @@ class _Performer:
         self.solved: dict[int, dict[int, _Solved]] = {}
         self.reports: dict[int, PieceReport] = {}
 
-    def run(self) -> list[PieceReport]:
-        self.progress(0.0, f"performing {len(self.jobs)} pieces")
+    def run(self, done: dict[str, PieceReport], written) -> list[PieceReport]:
+        """Perform the pieces not in ``done`` (by piece id); ``written(reports)`` after each.
+
+        Returns every piece's report, ``done``'s included, in piece order.
+        """
+        self.reports = {job.index: done[job.piece_id] for job in self.jobs if job.piece_id in done}
+        self.todo = [job for job in self.jobs if job.index not in self.reports]
+        self.written = written
+        self.total_frames = sum(job.frames for job in self.todo)
+        self.progress(0.0, f"performing {len(self.todo)} pieces")
         if self.workers == 1:
             for index, w, window in self._tasks():
                 self._finished(index, w, _solve_window(window, self.solver, self.device))
@@ -1068,7 +1332,7 @@ class _Performer:
 
     def _tasks(self) -> Iterator[tuple[int, int, _Window]]:
         """Each piece's windows, planning the piece when its first window is due."""
-        for job in self.jobs:
+        for job in self.todo:
             plan = _plan(job.notes, job.hands, job.frames, job.hand_scale)
             windows = _windows(job.frames, self.window, self.overlap)
             held = piano_roll(plan.notes, FPS, job.frames)
@@ -1122,6 +1386,8 @@ class _Performer:
             retried = sum(p.retried for p in parts)
             self.reports[index] = self._write(job, plan, dofs, len(windows), retried)
             del self.plans[index], self.solved[index]
+            self.written({r.piece_id: r for r in self.reports.values()})
+            self._report()
 
     def _write(self, job: _Job, plan: Plan, dofs, windows: int, retried: int) -> PieceReport:
         joints, params = _joints_and_params(dofs, job.betas)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import re
 
 import numpy as np
 import pytest
@@ -281,6 +282,68 @@ def test_a_cancelled_corpus_writes_nothing(tmp_path):
     with pytest.raises(Cancelled):
         write_corpus(tmp_path / "c", _tiny_sources()[:1], workers=1, progress=progress)
     assert list(tmp_path.iterdir()) == []
+
+
+def _files(root):
+    """Every file under ``root`` by its relative path, with its bytes."""
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def _interrupted_after_one_piece(root, **kwargs):
+    """Start the two tiny pieces at ``root``, cancelling once the first is written."""
+    progress = Progress(lambda _, message: message.startswith("1/2") and progress.cancel())
+    with pytest.raises(Cancelled):
+        write_corpus(root, _tiny_sources(), workers=1, progress=progress, **kwargs)
+
+
+def test_an_interrupted_corpus_resumed_writes_what_an_uninterrupted_one_writes(tmp_path):
+    solver = corpus.CorpusSolver(first=SolverWeights(iterations=5), retry=None)
+    whole = write_corpus(tmp_path / "whole", _tiny_sources(), seed=1, workers=1, solver=solver)
+    _interrupted_after_one_piece(tmp_path / "cut", seed=1, solver=solver)
+    partial = tmp_path / ".cut.partial"
+    assert not (tmp_path / "cut").exists()
+    assert [p.name for p in partial.iterdir() if not p.name.startswith(".")] == ["001"]
+    # Without resume an unfinished corpus is not thrown away.
+    with pytest.raises(InputError, match=r"unfinished corpus of 1 pieces.*--resume"):
+        write_corpus(tmp_path / "cut", _tiny_sources(), seed=1, workers=1, solver=solver)
+    heard = []
+    resumed = write_corpus(
+        tmp_path / "cut",
+        _tiny_sources(),
+        seed=1,
+        workers=1,
+        solver=solver,
+        resume=True,
+        note=heard.append,
+    )
+    assert resumed.resumed == 1 and "1 of 2 pieces" in heard[0]
+    assert resumed.pieces == whole.pieces
+    assert _files(tmp_path / "cut") == _files(tmp_path / "whole")
+    assert not partial.exists()
+    # A finished corpus of the same settings is left as it is.
+    again = write_corpus(
+        tmp_path / "cut", _tiny_sources(), seed=1, workers=1, solver=solver, resume=True
+    )
+    assert again.resumed == 2 and again.pieces == whole.pieces
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "expected"),
+    [
+        ({"seed": 2}, "seed 1, not 2"),
+        ({"seed": 1, "hand_scales": (0.9,)}, "hand scales 1, not 0.9"),
+        ({"seed": 1, "max_minutes": 1.0}, "max minutes None, not 1.0"),
+    ],
+)
+def test_an_unfinished_corpus_of_other_settings_is_not_resumed(tmp_path, kwargs, expected):
+    solver = corpus.CorpusSolver(first=SolverWeights(iterations=5), retry=None)
+    _interrupted_after_one_piece(tmp_path / "c", seed=1, solver=solver)
+    with pytest.raises(
+        InputError,
+        match=rf"^{re.escape(str(tmp_path / '.c.partial'))}: cannot resume.*{re.escape(expected)}",
+    ):
+        write_corpus(tmp_path / "c", _tiny_sources(), solver=solver, resume=True, **kwargs)
+    assert len(list((tmp_path / ".c.partial").glob("00*"))) == 1
 
 
 @pytest.mark.parametrize(
