@@ -36,11 +36,25 @@ def overlay_for(data: SessionData, camera: str, common_frame: int) -> DetectionO
     result = data.triangulation
     c = data.document.cameras.index(camera)
     if result is not None and 0 <= common_frame < len(result.xyz):
-        state = _states(result.inliers[c, common_frame], result.xyz[common_frame], detected)
-        reprojected = _project(data, camera, result.xyz[common_frame])
+        # Each detection is drawn against the hand it was given to (the detector's label may
+        # have been swapped by the triangulation).
+        hands = _hands_of(result, c, common_frame)
+        points = np.asarray(result.xyz[common_frame])[hands]
+        state = _states(result.inliers[c, common_frame], points, detected)
+        reprojected = _project(data, camera, points)
         error = np.asarray(result.reproj_error[c, common_frame], dtype=np.float64)
     state = _with_overrides(data, camera, common_frame, state, detected)
     return DetectionOverlay(xy, score, state, reprojected, error)
+
+
+def _hands_of(result, camera: int, frame: int) -> NDArray[np.int64]:
+    """``(2,)`` the hand each of the camera's detected hands went to (a detection set aside as
+    a hand found twice: its own label's)."""
+    own = np.arange(2)
+    if result.detection_hands is None:
+        return own
+    hands = np.asarray(result.detection_hands[camera, frame], dtype=np.int64)
+    return np.where(hands >= 0, hands, own)
 
 
 def _states(inliers: NDArray, xyz: NDArray, detected: NDArray) -> NDArray[np.int8]:

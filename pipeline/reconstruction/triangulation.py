@@ -118,6 +118,16 @@ _REAL = np.float32
 #: rounding leaves about 1e-7 in that of a rank-2 one; two views 1 degree apart give 1e-5.
 _SINGULAR = 1e-6
 _UNDISTORT_TOLERANCE2 = UNDISTORT_TOLERANCE_PX**2
+#: A camera's hand detection is judged by the median pixel distance of its joints to each
+#: triangulated hand's projection, in units of the camera's threshold: it belongs to the other
+#: hand when it lies within this many thresholds of that hand...
+_IDENTITY_GATE = 2.0
+#: ... and its own hand's distance is more than this many times the other's (or unknown).
+_IDENTITY_MARGIN = 2.0
+#: A detection is judged on at least this many joints that both it and the hand have.
+_IDENTITY_JOINTS = 6
+#: Rounds of judging and solving again: a corrected view can give a hand the point it lacked.
+_IDENTITY_ROUNDS = 2
 
 
 # ----------------------------------------------------------------------------------------------
@@ -149,6 +159,12 @@ class TriangulationResult:
         Figures for the stage record and the user (see :func:`triangulate`).
     warnings
         Lines about the input that did not stop the stage.
+    detection_hands
+        ``(C, F, 2)`` int8: the hand each detected hand of that camera and frame was given to
+        (its own index; the other where the detector's labels were swapped; -1 where it was set
+        aside as the other hand found twice); ``None``: every detection to its own hand.
+        ``inliers`` and ``reproj_error`` are the detections' as detected: those of a detection
+        given to the other hand are against that hand's point.
     """
 
     xyz: NDArray[np.float32]
@@ -159,6 +175,7 @@ class TriangulationResult:
     parameters: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    detection_hands: NDArray[np.int8] | None = None
 
     def summary_lines(self) -> list[str]:
         """What the stage did, for a terminal: the shares triangulated and kept, the warnings."""
@@ -411,7 +428,18 @@ def retriangulate_frames(
     )
     xyz, inliers, error = (np.array(a) for a in (result.xyz, result.inliers, result.reproj_error))
     xyz[frames], inliers[:, frames], error[:, frames] = part.xyz, part.inliers, part.reproj_error
-    return replace(result, xyz=xyz, inliers=inliers, reproj_error=error)
+    hands = _merged_hands(result, part, frames)
+    return replace(result, xyz=xyz, inliers=inliers, reproj_error=error, detection_hands=hands)
+
+
+def _merged_hands(result: TriangulationResult, part: TriangulationResult, frames):
+    """``result``'s detection hands with those of ``part`` (its ``frames`` solved again)."""
+    if result.detection_hands is None and part.detection_hands is None:
+        return None
+    own = np.broadcast_to(np.arange(HANDS, dtype=np.int8), result.inliers.shape[:2] + (HANDS,))
+    hands = np.array(own if result.detection_hands is None else result.detection_hands)
+    hands[:, frames] = own[:, frames] if part.detection_hands is None else part.detection_hands
+    return hands if np.any(hands != own) else None
 
 
 def run_triangulation(
@@ -481,10 +509,14 @@ def write_keypoints3d(session_root: str | os.PathLike[str], result: Triangulatio
 
     ``xyz`` float32 (F, 2, 21, 3), ``inliers`` bool (C, F, 2, 21), ``reproj_error`` float32
     (C, F, 2, 21), and beyond the contract ``threshold_px`` (C,) (so that frames triangulated
-    again later use the same thresholds). The ``results`` folder is made if needed.
+    again later use the same thresholds) and ``detection_hands`` (C, F, 2) int8 where a
+    detection was given to the other hand (see :class:`TriangulationResult`). The ``results``
+    folder is made if needed.
     """
     target = results_file(Path(session_root), KEYPOINTS3D_FILE)
     target.parent.mkdir(parents=True, exist_ok=True)
+    hands = result.detection_hands
+    extra = {} if hands is None else {"detection_hands": np.asarray(hands, dtype=np.int8)}
     with atomic_path(target, suffix=".npz") as tmp:
         np.savez_compressed(
             tmp,
@@ -492,6 +524,7 @@ def write_keypoints3d(session_root: str | os.PathLike[str], result: Triangulatio
             inliers=result.inliers.astype(bool),
             reproj_error=result.reproj_error.astype(np.float32),
             threshold_px=np.asarray(result.threshold_px, dtype=np.float64),
+            **extra,
         )
     return target
 
@@ -530,12 +563,16 @@ def read_keypoints3d(
     threshold = arrays.get("threshold_px")
     if threshold is None or threshold.shape != (len(cameras),):
         threshold = auto_threshold_px([camera.size[0] for camera in calibration])
+    hands = arrays.get("detection_hands")
+    if hands is not None and (hands.shape != expected[:3] or np.any((hands < -1) | (hands > 1))):
+        raise InputError(path, f"'detection_hands' must be {expected[:3]} of -1, 0 or 1")
     return TriangulationResult(
         xyz=xyz.astype(np.float32),
         inliers=inliers.astype(bool),
         reproj_error=error.astype(np.float32),
         threshold_px=threshold.astype(np.float64),
         cameras=tuple(cameras),
+        detection_hands=None if hands is None else hands.astype(np.int8),
     )
 
 
@@ -620,9 +657,13 @@ def triangulate(
     settings = (score_power, score_widening, min_views)
     thresholds = _thresholds(threshold_px, calibration, inputs, frames, settings)
     solver = _RansacSolver(calibration, thresholds, *settings)
-    xyz, inliers, reproj, detections = _solve_in_blocks(solver, inputs, progress)
+    xyz, inliers, reproj, _ = _solve_in_blocks(solver, inputs, progress)
+    detected = inputs
+    inputs, hand_source = _settle_hand_identities(solver, calibration, inputs, xyz, inliers, reproj)
     _untangle_hands(solver, inputs, xyz, inliers, reproj)
     _keep_joints_on_their_hands(solver, inputs, xyz, inliers, reproj)
+    hands = _hands_of_detections(hand_source)
+    inliers, reproj = _as_detected(calibration, detected, hands, xyz, inliers, reproj)
     progress(1.0, "triangulated")
     result_xyz = xyz.T.reshape(frames, HANDS, JOINTS, 3)
     result_inliers = inliers.reshape(cameras, frames, HANDS, JOINTS)
@@ -638,9 +679,11 @@ def triangulate(
             "score_power": float(score_power),
             "score_widening": float(score_widening),
         },
-        summary=_summary(result_xyz, inliers, detections, reproj)
-        | {"threshold_px": [round(float(t), 4) for t in thresholds]},
+        summary=_summary(result_xyz, inliers, _detected_count(detected), reproj)
+        | {"threshold_px": [round(float(t), 4) for t in thresholds]}
+        | _identity_summary(hands, calibration.names),
         warnings=tuple(warnings),
+        detection_hands=hands if np.any(hands != np.arange(HANDS)) else None,
     )
 
 
@@ -678,6 +721,160 @@ def _solve_in_blocks(solver: _RansacSolver, inputs, progress: Progress | None = 
         )
         detections += count
     return xyz, inliers, reproj, detections
+
+
+def _settle_hand_identities(solver: _RansacSolver, calibration, inputs, xyz, inliers, reproj):
+    """Give every camera's hand detections to the hands they show, solving again in place.
+
+    A real detector labels a whole hand left or right per view, and gets it wrong in some views
+    and frames (or finds one hand twice): RANSAC then drops a swapped view's joints as outliers,
+    or, where the wrong views agree, makes a point of them. Each camera-frame whose detections
+    are mostly not inliers is judged against the hands triangulated from all views: a detection
+    lying within :data:`_IDENTITY_GATE` thresholds of the other hand's projection, and clearly
+    nearer it than its own (:data:`_IDENTITY_MARGIN`), is given to the other hand (the two swap);
+    where the other detection fits its own hand, it is the same hand found twice and is set
+    aside. Camera-frames holding a person's verdicts keep their labels. The frames changed are
+    solved again, for :data:`_IDENTITY_ROUNDS` rounds.
+
+    Returns
+    -------
+    The inputs with the detections in their hands' places, and ``(C, F, 2)`` int8 the detected
+    hand each hand's detection came from (-1: set aside).
+    """
+    cameras, points = inputs[1].shape
+    frames = points // (HANDS * JOINTS)
+    source = np.tile(np.arange(HANDS, dtype=np.int8), (cameras, frames, 1))
+    frozen = (inputs[2] | inputs[3]).reshape(cameras, frames, -1).any(axis=-1)
+    for _ in range(_IDENTITY_ROUNDS):
+        suspect = _suspect_views(inputs, inliers, cameras, frames) & ~frozen
+        view, frame = np.nonzero(suspect)
+        if view.size == 0:
+            break
+        order = _identity_order(_hand_costs(solver, calibration, inputs, xyz, view, frame))
+        moved = np.any(order != np.arange(HANDS), axis=-1)
+        if not moved.any():
+            break
+        view, frame, order = view[moved], frame[moved], order[moved]
+        inputs = _reordered(inputs, view, frame, order, frames)
+        taken = source[view, frame]
+        source[view, frame] = np.where(order >= 0, np.take_along_axis(taken, order.clip(0), 1), -1)
+        again = np.unique(frame)
+        index = (again[:, None] * (HANDS * JOINTS) + np.arange(HANDS * JOINTS)).ravel()
+        xyz[:, index], inliers[:, index], reproj[:, index], _ = solver.solve(
+            *(array[:, index] for array in inputs)
+        )
+    return inputs, source
+
+
+def _suspect_views(inputs, inliers, cameras: int, frames: int) -> NDArray[np.bool_]:
+    """``(C, F)`` camera-frames where a detected hand has fewer inlier joints than outliers."""
+    pixels, score = inputs[0], inputs[1]
+    detected = (np.isfinite(pixels[..., 0]) & (score > 0)).reshape(cameras, frames, HANDS, JOINTS)
+    used = (inliers.reshape(cameras, frames, HANDS, JOINTS) & detected).sum(axis=-1)
+    seen = detected.sum(axis=-1)
+    return np.any((seen > 0) & (2 * used < seen), axis=-1)
+
+
+def _hand_costs(solver: _RansacSolver, calibration, inputs, xyz, view, frame):
+    """``(n, 2, 2)`` for each camera-frame ``(view[i], frame[i])``: the median distance of the
+    joints of detected hand ``s`` to those of triangulated hand ``k`` projected, in thresholds;
+    NaN where fewer than :data:`_IDENTITY_JOINTS` joints have both."""
+    cameras, points = inputs[1].shape
+    frames = points // (HANDS * JOINTS)
+    pixels = inputs[0].reshape(cameras, frames, HANDS, JOINTS, 2)[view, frame]  # (n, 2, 21, 2)
+    score = inputs[1].reshape(cameras, frames, HANDS, JOINTS)[view, frame]
+    hands = xyz.T.reshape(frames, HANDS, JOINTS, 3)[frame].astype(np.float64)  # (n, 2, 21, 3)
+    projected = np.full(hands.shape[:-1] + (2,), np.nan)
+    for c, camera in enumerate(calibration):
+        rows = view == c
+        if rows.any():
+            projected[rows] = camera.project(hands[rows])
+    with np.errstate(invalid="ignore"):
+        gap = np.linalg.norm(pixels[:, :, None] - projected[:, None], axis=-1)  # (n, s, k, 21)
+    gap = np.where((score > 0)[:, :, None], gap, np.nan)
+    threshold = np.sqrt(solver.threshold2[view, 0])[:, None, None]
+    return _finite_median(gap, _IDENTITY_JOINTS) / threshold
+
+
+def _finite_median(values, least: int) -> NDArray[np.float64]:
+    """The median over the last axis of the finite values; NaN with fewer than ``least``."""
+    count = np.isfinite(values).sum(axis=-1)
+    ordered = np.sort(values, axis=-1)  # NaN last
+    last = values.shape[-1] - 1
+    low = np.take_along_axis(ordered, ((count - 1) // 2).clip(0, last)[..., None], -1)[..., 0]
+    high = np.take_along_axis(ordered, (count // 2).clip(0, last)[..., None], -1)[..., 0]
+    return np.where(count >= least, 0.5 * (low + high), np.nan)
+
+
+def _identity_order(cost) -> NDArray[np.int8]:
+    """``(n, 2)`` for each hand, which detected hand goes to it (-1: none) from ``cost``
+    (n, detected s, hand k) of :func:`_hand_costs`."""
+    own = np.stack([cost[:, 0, 0], cost[:, 1, 1]], axis=-1)  # (n, s)
+    other = np.stack([cost[:, 0, 1], cost[:, 1, 0]], axis=-1)
+    with np.errstate(invalid="ignore"):
+        misplaced = (other < _IDENTITY_GATE) & ~(own <= _IDENTITY_MARGIN * other)
+        fits_own = own < _IDENTITY_GATE
+    order = np.tile(np.arange(HANDS, dtype=np.int8), (len(cost), 1))
+    double = misplaced & fits_own[:, ::-1] & ~misplaced[:, ::-1]
+    swap = misplaced.any(axis=-1) & ~double.any(axis=-1)
+    order[swap] = (1, 0)
+    rows, hand = np.nonzero(double)
+    order[rows, hand] = -1  # the detection in this hand's place shows the other hand again
+    return order
+
+
+def _reordered(inputs, view, frame, order, frames: int):
+    """``inputs`` (copies) with camera-frames ``(view, frame)`` taking their hands in ``order``
+    (n, 2) (-1: no detection)."""
+    cameras = inputs[1].shape[0]
+    result = []
+    for array in inputs:
+        shaped = np.array(array).reshape(cameras, frames, HANDS, JOINTS, *array.shape[2:])
+        taken = shaped[view[:, None], frame[:, None], order.clip(0)]  # (n, 2, 21, ...)
+        if array is inputs[0]:
+            taken[order < 0] = np.nan
+        elif array is inputs[1]:
+            taken[order < 0] = 0.0
+        shaped[view, frame] = taken
+        result.append(shaped.reshape(array.shape))
+    return tuple(result)
+
+
+def _hands_of_detections(source) -> NDArray[np.int8]:
+    """``(C, F, 2)`` the hand each detected hand went to (-1: none), from ``source`` (C, F, 2),
+    the detected hand each hand took."""
+    hands = np.full(source.shape, -1, dtype=np.int8)
+    for hand in range(HANDS):
+        taken = source[..., hand]
+        view, frame = np.nonzero(taken >= 0)
+        hands[view, frame, taken[view, frame]] = hand
+    return hands
+
+
+def _as_detected(calibration, detected, hands, xyz, inliers, reproj):
+    """``(C, N)`` inliers and errors of the detections as detected (``detected``: the inputs
+    before :func:`_settle_hand_identities`) from those of the hands; a detection set aside
+    is an outlier, its error that to the nearer hand's point."""
+    if np.all(hands == np.arange(HANDS)):
+        return inliers, reproj
+    cameras, points = inliers.shape
+    shape = (cameras, points // (HANDS * JOINTS), HANDS, JOINTS)
+    which = hands.clip(0)[..., None]
+    inliers = np.take_along_axis(inliers.reshape(shape), which, axis=2)
+    reproj = np.take_along_axis(reproj.reshape(shape), which, axis=2)
+    view, frame, hand = np.nonzero(hands < 0)
+    inliers[view, frame, hand] = False
+    pixels = detected[0].reshape(*shape, 2)[view, frame, hand]  # (n, 21, 2)
+    points3d = xyz.T.reshape(shape[1], HANDS, JOINTS, 3)[frame].astype(np.float64)  # (n, 2, 21, 3)
+    nearest = np.full(pixels.shape[:-1], np.nan)
+    for c, camera in enumerate(calibration):
+        rows = view == c
+        if rows.any():
+            with np.errstate(invalid="ignore"):
+                gap = np.linalg.norm(camera.project(points3d[rows]) - pixels[rows, None], axis=-1)
+            nearest[rows] = np.nanmin(np.where(np.isnan(gap), np.inf, gap), axis=1)
+    reproj[view, frame, hand] = np.where(np.isfinite(nearest), nearest, np.nan)
+    return inliers.reshape(cameras, points), reproj.reshape(cameras, points)
 
 
 def _untangle_hands(solver: _RansacSolver, inputs, xyz, inliers, reproj) -> None:
@@ -768,6 +965,22 @@ def _thresholds(threshold_px, calibration: Calibration, inputs, frames: int, set
         [np.median(row[np.isfinite(row)]) if np.isfinite(row).any() else 0.0 for row in reproj]
     )
     return np.maximum(nominal, NOISE_THRESHOLD_FACTOR * median)
+
+
+def _detected_count(inputs) -> int:
+    pixels, score = inputs[0], inputs[1]
+    return int(np.count_nonzero(np.isfinite(pixels).all(axis=-1) & (score > 0)))
+
+
+def _identity_summary(hands, cameras: Sequence[str]) -> dict[str, Any]:
+    """``hand_swaps`` and ``hands_found_twice`` per camera: camera-frames with a detection given
+    to the other hand, and detections set aside as the other hand found twice."""
+    swapped = np.any(hands == np.arange(HANDS)[::-1], axis=-1).sum(axis=1)
+    twice = (hands < 0).sum(axis=(1, 2))
+    return {
+        "hand_swaps": {name: int(n) for name, n in zip(cameras, swapped, strict=True)},
+        "hands_found_twice": {name: int(n) for name, n in zip(cameras, twice, strict=True)},
+    }
 
 
 def _summary(xyz, inliers, detections: int, reproj) -> dict[str, Any]:

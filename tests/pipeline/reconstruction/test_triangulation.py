@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -131,6 +132,71 @@ def test_two_agreeing_wrong_views_out_of_the_hands_reach_lose(calibration):
     result = triangulate(xy, score, calibration, threshold_px=4.0)
     np.testing.assert_allclose(result.xyz[0, 0, 6], joints[0, 0, 6], atol=2e-3)
     assert not result.inliers[[0, 1], 0, 0, 6].any()
+
+
+def swapped_hands(xy, score, views_frames):
+    """``xy``, ``score`` with the two hands' detections exchanged at ``(camera, frame)`` pairs."""
+    xy, score = xy.copy(), score.copy()
+    for camera, frame in views_frames:
+        xy[camera, frame] = xy[camera, frame, ::-1].copy()
+        score[camera, frame] = score[camera, frame, ::-1].copy()
+    return xy, score
+
+
+def test_whole_hand_swaps_are_swapped_back_and_counted(calibration):
+    frames = 60
+    joints = random_joints(frames, seed=4)
+    xy, score = detections(calibration, joints, noise_px=0.5, seed=4)
+    rng = np.random.default_rng(4)
+    # Every frame one or two cameras swap their labels; in some frames the other hand is
+    # missing in that camera, so the swapped hand is alone.
+    swaps = {(int(c), f) for f in range(frames) for c in rng.choice(CAMERAS, 1 + f % 2, False)}
+    xy, score = swapped_hands(xy, score, swaps)
+    alone = [(c, f) for c, f in sorted(swaps) if f % 5 == 0]
+    for camera, frame in alone:
+        xy[camera, frame, 1] = np.nan
+        score[camera, frame, 1] = 0.0
+    result = triangulate(xy, score, calibration, threshold_px=4.0)
+
+    assert np.linalg.norm(result.xyz - joints, axis=-1).max() < 3e-3
+    assert result.detection_hands is not None
+    for camera, frame in swaps:
+        assert result.detection_hands[camera, frame].tolist() == [1, 0], (camera, frame)
+        present = np.isfinite(xy[camera, frame, :, :, 0])
+        assert result.inliers[camera, frame][present].all()  # used, not thrown away
+    unswapped = np.ones((CAMERAS, frames), dtype=bool)
+    unswapped[tuple(np.array(sorted(swaps)).T)] = False
+    assert (result.detection_hands[unswapped] == [0, 1]).all()
+    assert sum(result.summary["hand_swaps"].values()) == len(swaps)
+
+
+def test_one_hand_found_twice_is_set_aside(calibration):
+    joints = random_joints(10, seed=5)
+    xy, score = detections(calibration, joints, noise_px=0.5, seed=5)
+    xy[2, 3, 1] = xy[2, 3, 0] + 0.7  # camera 2 labels a second copy of the left hand "right"
+    result = triangulate(xy, score, calibration, threshold_px=4.0)
+    assert result.detection_hands[2, 3].tolist() == [0, -1]
+    assert result.summary["hands_found_twice"][calibration.names[2]] == 1
+    assert np.linalg.norm(result.xyz - joints, axis=-1).max() < 3e-3
+    assert result.inliers[2, 3, 0].all() and not result.inliers[2, 3, 1].any()
+
+
+def test_overrides_keep_a_camera_frames_labels(calibration):
+    joints = random_joints(4, seed=6)
+    xy, score = detections(calibration, joints, noise_px=0.5, seed=6)
+    xy, score = swapped_hands(xy, score, [(1, 2)])
+    overrides = DetectionOverrides.none(CAMERAS, 4)
+    overrides.force_out[1, 2, 0, 0] = True  # a person judged one of its detections
+    result = triangulate(xy, score, calibration, threshold_px=4.0, overrides=overrides)
+    assert result.detection_hands is None
+    assert not result.inliers[1, 2].any()
+
+
+def test_unswapped_detections_keep_no_detection_hands(calibration, tmp_path):
+    joints = random_joints(20, seed=7)
+    result = triangulate(*detections(calibration, joints, noise_px=0.5), calibration)
+    assert result.detection_hands is None
+    assert set(result.summary["hand_swaps"].values()) == {0}
 
 
 def test_thresholds_widen_for_unsure_detections(calibration):
@@ -518,6 +584,13 @@ def test_keypoints3d_reads_back_with_its_thresholds(small_synthetic_session, tmp
     np.testing.assert_array_equal(back.inliers, result.inliers)
     np.testing.assert_allclose(back.xyz, result.xyz, equal_nan=True)
     np.testing.assert_allclose(back.threshold_px, result.threshold_px)
+    assert back.detection_hands is None
+
+    source = np.tile(np.array([0, 1], np.int8), (*result.inliers.shape[:2], 1))
+    source[0, 3] = (1, 0)
+    write_keypoints3d(folder, replace(result, detection_hands=source))
+    back = read_keypoints3d(folder, capture.calibration)
+    np.testing.assert_array_equal(back.detection_hands, source)
 
 
 def test_retriangulating_a_frame_follows_a_new_override(small_synthetic_session):
