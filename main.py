@@ -49,9 +49,20 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--cameras", type=int, default=5)
     demo.add_argument("--size", default="640x360", metavar="WxH", type=_size)
+    demo.add_argument(
+        "--detections",
+        choices=("realistic", "noise"),
+        help="the detections' model: what the built-in detector does, measured (realistic), or "
+        "Gaussian noise with random misses and outliers (noise, with the three options below)",
+    )
     demo.add_argument("--noise-px", type=float, default=2.0)
     demo.add_argument("--miss-rate", type=float, default=0.05)
     demo.add_argument("--outlier-rate", type=float, default=0.03)
+    demo.add_argument(
+        "--detect",
+        action="store_true",
+        help="run the built-in detector on the rendered videos: its keypoints replace the model's",
+    )
     demo.add_argument("--no-video", action="store_true")
     demo.add_argument(
         "--world",
@@ -403,7 +414,7 @@ def _import_piece(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     from pipeline.core.progress import Progress
-    from pipeline.synthetic.demo import DemoOptions, write_demo_session
+    from pipeline.synthetic.demo import DEFAULT_DETECTIONS, DemoOptions, write_demo_session
 
     options = DemoOptions(
         piece=args.piece,
@@ -414,9 +425,12 @@ def _demo(args: argparse.Namespace) -> int:
         noise_px=args.noise_px,
         miss_rate=args.miss_rate,
         outlier_rate=args.outlier_rate,
+        detections=args.detections or DEFAULT_DETECTIONS,
+        detect=args.detect,
         video=not args.no_video,
         world=args.world,
     )
+    options.check()  # --detect with --no-video is refused before anything is computed
     make_renderer = None
     if options.video:
         from app.offscreen import CameraViewRenderer
@@ -568,6 +582,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         return EXIT_OK
     from pipeline.reconstruction.evaluation import (
         evaluate_session,
+        hand_identity_lines,
+        hand_identity_report,
         registration_lines,
         registration_report,
         report_lines,
@@ -578,6 +594,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2))
     else:
         lines = report_lines(report) + registration_lines(registration_report(args.session))
+        lines += hand_identity_lines(hand_identity_report(args.session))
         print("\n".join(lines))
     return EXIT_OK
 

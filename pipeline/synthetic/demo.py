@@ -42,6 +42,8 @@ from pipeline.core.progress import Progress, no_progress
 from pipeline.core.rigid import invert_rigid, rigid_from
 from pipeline.core.skeleton import FINGERTIPS, SIDES
 from pipeline.data.calibration import METRES_PER_UNIT, Calibration, Camera, save_calibration
+from pipeline.data.detector_profile import builtin_profile
+from pipeline.data.keypoints2d import write_keypoints2d
 from pipeline.data.layout import (
     CALIBRATION_FILE,
     GROUND_TRUTH_DIR,
@@ -63,6 +65,11 @@ from pipeline.synthetic.cameras import synthetic_calibration
 from pipeline.synthetic.detections import DetectorNoise, detect, joints_at_video_frames
 from pipeline.synthetic.pianist.performer import Performance3D, perform
 from pipeline.synthetic.piano_sound import add_room, synthesize
+from pipeline.synthetic.realistic_detections import (
+    classify_hands,
+    detect_realistic,
+    planted_from_outcomes,
+)
 
 FPS = 59.94
 LEAD_IN_S = 1.0
@@ -83,6 +90,12 @@ class ViewRenderer(Protocol):
 RendererFactory = Callable[[Camera, list[NDArray[np.int64]], int], ViewRenderer]
 
 
+#: The models that ``demo --detections`` takes: ``"realistic"`` draws what the built-in detector
+#: does (:mod:`pipeline.synthetic.realistic_detections`, its measured profile), ``"noise"`` the
+#: simpler noise model (:mod:`pipeline.synthetic.detections`).
+DETECTION_MODELS = ("realistic", "noise")
+#: The model ``demo`` uses unless told.
+DEFAULT_DETECTIONS = "noise"
 #: What ``demo --world`` takes.
 WORLDS = ("piano", "board")
 #: The unit of a ``--world board`` calibration, as anipose writes a board square's.
@@ -101,6 +114,11 @@ class DemoOptions:
     noise_px: float = 2.0
     miss_rate: float = 0.05
     outlier_rate: float = 0.03
+    #: The detections' model (:data:`DETECTION_MODELS`); ``noise_px``, ``miss_rate`` and
+    #: ``outlier_rate`` are the ``"noise"`` model's.
+    detections: str = DEFAULT_DETECTIONS
+    #: Run the built-in detector on the rendered videos: its keypoints replace the model's.
+    detect: bool = False
     video: bool = True
     #: ``"piano"``: the calibration's world is the piano frame, in metres; ``"board"``: as a lab
     #: calibrates with a board (a random rigid frame, in millimetres, the unit unstated), the
@@ -123,6 +141,14 @@ class DemoOptions:
             (0 <= self.outlier_rate < 1, "--outlier-rate must lie in [0, 1)"),
             (self.seed >= 0, "--seed must not be negative"),
             (self.world in WORLDS, f"--world must be one of {', '.join(WORLDS)}"),
+            (
+                self.detections in DETECTION_MODELS,
+                f"--detections must be one of {', '.join(DETECTION_MODELS)}",
+            ),
+            (
+                self.video or not self.detect,
+                "--detect runs the detector on the videos: it cannot be used with --no-video",
+            ),
         ]
         for ok, problem in problems:
             if not ok:
@@ -150,9 +176,13 @@ def write_demo_session(
     """Write a synthetic capture session to the folder ``out``.
 
     ``make_renderer`` draws the videos; without it (or with ``options.video`` false) the session
-    holds keypoints only.
+    holds keypoints only. With ``options.detect`` the built-in detector's keypoints replace the
+    model's, and ``ground_truth/outliers.npz`` marks its hands that are not the hand their label
+    names (swapped, doubled, or no hand), judged against the truth.
     """
     options.check()
+    if options.detect and make_renderer is None:
+        raise InputError(None, "--detect needs the videos rendered: no renderer was given")
     progress = progress or no_progress()
     out = Path(out)
     _check_destination(out)
@@ -195,8 +225,10 @@ def write_demo_session(
             midi_offset_s,
             rng,
             make_renderer,
-            progress,
+            progress.part(0.0, 0.6 if options.detect else 1.0),
         )
+        if options.detect:
+            _detect_in_videos(temporary, motion, calibration, offsets, progress.part(0.6, 0.99))
         f1 = _f1_ground_truth(temporary, midi_offset_s)
         _write_marker(temporary)
         replace_folder(temporary, out)
@@ -456,14 +488,37 @@ def _write_detections(
     noise = DetectorNoise(
         noise_px=options.noise_px, miss_rate=options.miss_rate, outlier_rate=options.outlier_rate
     )
+    profile = builtin_profile() if options.detections == "realistic" else None
     arrays, outliers = {}, {}
     for camera in calibration.cameras:
         seen = joints_at_video_frames(joints, offsets[camera.name], frame_counts[camera.name])
-        detections = detect(seen, camera, noise, rng)
+        if profile is None:
+            detections = detect(seen, camera, noise, rng)
+        else:
+            detections = detect_realistic(seen, camera, profile, rng)
         arrays[f"{camera.name}/xy"] = detections.xy
         arrays[f"{camera.name}/score"] = detections.score
         outliers[camera.name] = detections.outlier
     _savez(folder / KEYPOINTS2D_FILE, arrays)
+    _savez(ground_truth_file(folder, PLANTED_OUTLIERS_FILE), outliers)
+
+
+def _detect_in_videos(
+    folder: Path, motion: Performance3D, calibration: Calibration, offsets, progress: Progress
+) -> None:
+    """Replace the session's keypoints by the built-in detector's on its videos; mark as planted
+    outliers the detected hands that are not the hand their label names."""
+    from pipeline.data.capture import load_capture
+    from pipeline.reconstruction.detect import run_detection
+
+    arrays = run_detection(load_capture(folder), progress=progress)
+    write_keypoints2d(folder / KEYPOINTS2D_FILE, arrays, calibration.names)
+    outliers = {}
+    for camera in calibration.cameras:
+        xy = arrays[camera.name][0]
+        seen = joints_at_video_frames(motion.poses.joints, offsets[camera.name], len(xy))
+        outcomes = classify_hands(xy, camera.project(seen), camera.size)
+        outliers[camera.name] = planted_from_outcomes(xy, outcomes)
     _savez(ground_truth_file(folder, PLANTED_OUTLIERS_FILE), outliers)
 
 
@@ -505,6 +560,7 @@ def _write_session_json(folder: Path, cameras, offsets, midi_offset_s, with_vide
             "noise_px": options.noise_px,
             "miss_rate": options.miss_rate,
             "outlier_rate": options.outlier_rate,
+            "detections": "detected" if options.detect else options.detections,
             "world": options.world,
         },
     }
