@@ -75,8 +75,10 @@ def joint_frames(joints: NDArray[np.floating], sides: Sequence[str] = SIDES) -> 
     knuckle), thumbward = unit(X5 - X17) made orthogonal to it, dorsal = s (along x thumbward)
     with s = +1 for a right hand and -1 for a left one, so that dorsal points out of the back of
     either hand and a component means the same in both. Every other joint j with parent p:
-    along = unit(X_j - X_p), dorsal = the palm's dorsal made orthogonal to along, thumbward =
-    s (dorsal x along).
+    along = unit(X_j - X_p), thumbward = the palm's thumbward made orthogonal to along (a finger
+    flexes about it, so it stays well defined however far the finger curls: a fingertip
+    pointing straight down has no "dorsal" to take from the palm), dorsal = s (along x
+    thumbward).
 
     Parameters
     ----------
@@ -101,8 +103,9 @@ def joint_frames(joints: NDArray[np.floating], sides: Sequence[str] = SIDES) -> 
         dorsal_palm = s * np.cross(along_palm, thumbward_palm)
         parents = np.array(PARENTS[1:])
         along = _unit(x[..., 1:, :] - x[..., parents, :])  # (..., H, 20, 3)
-        dorsal = _orthogonal_unit(np.broadcast_to(dorsal_palm[..., None, :], along.shape), along)
-        thumbward = s[..., None] * np.cross(dorsal, along)
+        lateral = np.broadcast_to(thumbward_palm[..., None, :], along.shape)
+        thumbward = _orthogonal_unit(lateral, along)
+        dorsal = s[..., None] * np.cross(along, thumbward)
     frames = np.stack([along, thumbward, dorsal], axis=-1)  # (..., H, 20, 3, 3)
     palm = np.stack([along_palm, thumbward_palm, dorsal_palm], axis=-1)[..., None, :, :]
     frames = np.concatenate([np.broadcast_to(palm, (*palm.shape[:-3], 1, 3, 3)), frames], axis=-3)
