@@ -349,6 +349,7 @@ def _corpus(args: argparse.Namespace) -> int:
 def _detect(args: argparse.Namespace) -> int:
     from pipeline.core.progress import Progress
     from pipeline.data.capture import load_capture
+    from pipeline.data.detector_sources import BUILTIN, model_source
     from pipeline.reconstruction.detect import run_detection
 
     capture = load_capture(args.session)
@@ -361,11 +362,13 @@ def _detect(args: argparse.Namespace) -> int:
         device=args.device,
         progress=Progress(_StderrProgress("detect")),
     )
-    return _write_keypoints(capture, arrays, "detected")
+    source = BUILTIN if args.model is None else model_source(args.model)
+    return _write_keypoints(capture, arrays, "detected", source)
 
 
 def _import_keypoints(args: argparse.Namespace) -> int:
     from pipeline.data.capture import load_capture
+    from pipeline.data.detector_sources import imported_source
     from pipeline.reconstruction.keypoint_import import import_capture_keypoints
 
     capture = load_capture(args.session)
@@ -378,12 +381,14 @@ def _import_keypoints(args: argparse.Namespace) -> int:
     arrays = import_capture_keypoints(
         capture, sources, args.format, swap_handedness=args.swap_hands or None
     )
-    return _write_keypoints(capture, arrays, "imported")
+    return _write_keypoints(capture, arrays, "imported", imported_source(args.format))
 
 
-def _write_keypoints(capture, arrays, verb: str) -> int:
-    """Merge ``arrays`` into the session's keypoints2d.npz (other cameras kept) and name it,
-    holding the session's write lock (the session read again under it)."""
+def _write_keypoints(capture, arrays, verb: str, source: str) -> int:
+    """Merge ``arrays`` into the session's keypoints2d.npz (other cameras kept), name it and
+    record ``source`` as what made them, holding the session's write lock (the session read
+    again under it)."""
+    from pipeline.data.detector_sources import record_detectors
     from pipeline.data.keypoints2d import merge_keypoints2d, name_keypoints2d
     from pipeline.data.session import load_session
     from pipeline.data.session_lock import session_lock
@@ -393,6 +398,7 @@ def _write_keypoints(capture, arrays, verb: str) -> int:
         session = load_session(capture.session.root)
         target = merge_keypoints2d(session, arrays)
         name_keypoints2d(session.root, target.name)
+        record_detectors(session.root, dict.fromkeys(arrays, source))
     frames = sum(len(arrays[camera][0]) for camera in arrays)
     print(
         f"main.py: {verb} keypoints of {len(arrays)} cameras ({frames} frames) into {target}",
@@ -580,6 +586,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         report = evaluate_synthesis(args.session, pianist=args.pianist, progress=progress)
         print(json.dumps(report, indent=2) if args.json else "\n".join(synthesis_lines(report)))
         return EXIT_OK
+    from pipeline.data.detector_sources import detectors_line
+    from pipeline.data.session import load_session
     from pipeline.reconstruction.evaluation import (
         evaluate_session,
         hand_identity_lines,
@@ -595,6 +603,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     else:
         lines = report_lines(report) + registration_lines(registration_report(args.session))
         lines += hand_identity_lines(hand_identity_report(args.session))
+        lines.append(detectors_line(load_session(args.session)))
         print("\n".join(lines))
     return EXIT_OK
 

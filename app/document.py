@@ -46,6 +46,7 @@ from pipeline.core.atomic import atomic_write_text
 from pipeline.core.errors import InputError
 from pipeline.core.skeleton import HANDS, JOINTS
 from pipeline.data.capture import Capture, in_piano_frame, load_capture
+from pipeline.data.detector_sources import record_detectors
 from pipeline.data.keypoints2d import name_keypoints2d
 from pipeline.data.layout import KEYPOINTS2D_FILE
 from pipeline.data.overrides import OVERRIDES_KEY, DetectionKey, overrides_to_json, read_overrides
@@ -316,6 +317,13 @@ class SessionDocument(QObject):
         if self.session.keypoints2d is None:
             name_keypoints2d(self.root, KEYPOINTS2D_FILE)
             self.session.keypoints2d = KEYPOINTS2D_FILE
+
+    def record_detectors(self, detectors: dict[str, str]) -> None:
+        """Record what made the new keypoints of some cameras, at once and in ``session.json``
+        too (that field alone), as :meth:`name_keypoints2d` does: the triangulation reads it
+        to apply the detector's profile."""
+        record_detectors(self.root, detectors)
+        self.session.detectors.update(detectors)
 
     # ------------------------------------------------------------------------------------------
     # Saving

@@ -1107,6 +1107,8 @@ class MainWindow(QMainWindow):
 
     def _apply_detection(self, result: ActionResult) -> str:
         self.document.name_keypoints2d()
+        if result.detectors:
+            self.document.record_detectors(result.detectors)
         self.data.reload_keypoints()
         return self._apply_result(result)
 

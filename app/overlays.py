@@ -39,7 +39,7 @@ def overlay_for(data: SessionData, camera: str, common_frame: int) -> DetectionO
         # Each detection is drawn against the hand it was given to (the detector's label may
         # have been swapped by the triangulation).
         hands = _hands_of(result, c, common_frame)
-        points = np.asarray(result.xyz[common_frame])[hands]
+        points = np.asarray(result.seen_points[common_frame])[hands]
         state = _states(result.inliers[c, common_frame], points, detected)
         reprojected = _project(data, camera, points)
         error = np.asarray(result.reproj_error[c, common_frame], dtype=np.float64)

@@ -50,11 +50,14 @@ class ActionResult:
     piano_frame
         The unit and keyboard pose the register stage found, to apply as one undoable command,
         or ``None``.
+    detectors
+        Camera -> what made its new keypoints (``session.json``'s ``detectors``), or ``None``.
     """
 
     lines: tuple[str, ...]
     offsets: SyncOffsets | None = None
     piano_frame: PianoFrame | None = None
+    detectors: dict[str, str] | None = None
     report: dict[str, Any] | None = None
     results_changed: bool = False
     unsynced: tuple[str, ...] = ()
@@ -196,6 +199,7 @@ def detect(
 ) -> ActionResult:
     """Detect 2D hand keypoints in the videos of ``cameras`` (all: ``None``) with an ONNX model
     (``None``: the built-in MediaPipe Hands); the other cameras keep theirs."""
+    from pipeline.data.detector_sources import BUILTIN, model_source
     from pipeline.data.keypoints2d import merge_keypoints2d
     from pipeline.reconstruction.detect import run_detection
 
@@ -209,9 +213,11 @@ def detect(
     )
     target = merge_keypoints2d(capture.session, arrays)
     frames = sum(len(xy) for xy, _ in arrays.values())
+    source = BUILTIN if model_path is None else model_source(model_path)
     return ActionResult(
         (f"Detected hands in {frames} frames of {len(arrays)} cameras: {target.name}",),
         results_changed=True,
+        detectors=dict.fromkeys(arrays, source),
     )
 
 
@@ -224,6 +230,7 @@ def import_keypoints(
 ) -> ActionResult:
     """Import the 2D keypoints another tool wrote, camera -> file in ``sources``; the other
     cameras keep theirs."""
+    from pipeline.data.detector_sources import imported_source
     from pipeline.data.keypoints2d import merge_keypoints2d
     from pipeline.reconstruction.keypoint_import import import_capture_keypoints
 
@@ -235,4 +242,5 @@ def import_keypoints(
     return ActionResult(
         (f"Imported keypoints of {frames} frames of {len(arrays)} cameras: {target.name}",),
         results_changed=True,
+        detectors=dict.fromkeys(arrays, imported_source(format)),
     )

@@ -390,11 +390,22 @@ class SessionData(QObject):
                 self.document.capture.calibration,
                 list(chosen),
                 DetectionOverrides(force_in, force_out),
+                profile=self._detector_profile(),
             )
             self._relist_detections(result, frames, (force_in, force_out))
             self.triangulation_edited = True
             self.triangulationChanged.emit(frames)
         self.statusChanged.emit()
+
+    def _detector_profile(self):
+        """The session's detector profile (as the triangulate stage used it), or ``None``;
+        one that cannot be read is ``None`` too: the stage itself says why."""
+        from pipeline.data.detector_sources import session_profile
+
+        try:
+            return session_profile(self.document.capture.session)
+        except InputError:
+            return None
 
     def _relist_detections(self, before, frames: list[int] | None, masks) -> None:
         """After an edit of ``frames``, list only them again (a long session's whole list takes

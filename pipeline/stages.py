@@ -443,7 +443,21 @@ def triangulate_inputs(capture: Capture) -> dict[str, str]:
         **_detection_inputs(capture),
         "overrides": value_fingerprint(session.extra.get("overrides")),
         "piano_frame": value_fingerprint([session.units, session.piano_pose]),
+        "detector_profile": _detector_profile_input(session),
     }
+
+
+def _detector_profile_input(session) -> str:
+    """The detector profile the triangulation applies, by content ("none" without one)."""
+    from pipeline.data.detector_sources import profile_path
+
+    path = profile_path(session)
+    if path is None:
+        return "none"
+    try:
+        return value_fingerprint(path.read_text(encoding="utf-8"))
+    except OSError:
+        return "missing"
 
 
 def load_keypoints(capture: Capture):

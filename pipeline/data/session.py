@@ -54,6 +54,7 @@ _KNOWN_KEYS = (
     "units",
     "piano_pose",
     "piano_registration",
+    "detectors",
 )
 
 #: How the session's ``piano_pose`` was found: by the register stage from the capture, or set by
@@ -118,6 +119,9 @@ class Session:
     #: session comparable and hashable field by field.
     piano_pose: tuple[tuple[float, ...], ...] | None = None
     piano_registration: str | None = None
+    #: Camera -> what made its 2D keypoints (:mod:`pipeline.data.detector_sources`); a camera
+    #: not named: not told.
+    detectors: dict[str, str] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -215,6 +219,8 @@ class Session:
             data["piano_pose"] = [list(row) for row in self.piano_pose]
         if self.piano_registration is not None:
             data["piano_registration"] = self.piano_registration
+        if self.detectors:
+            data["detectors"] = {c: self.detectors[c] for c in self.cameras if c in self.detectors}
         sync = dict(copy.deepcopy(self.sync.extra))
         sync["camera_offsets"] = {c: float(self.sync.camera_offsets[c]) for c in self.cameras}
         sync["midi_offset_s"] = float(self.sync.midi_offset_s)
@@ -273,6 +279,7 @@ def session_from_dict(data: Any, root: Path, *, source: Path | None = None) -> S
         if "piano_registration" in data
         else None
     )
+    detectors = _check_detectors(data.get("detectors", {}), cameras, check)
     extra = {k: copy.deepcopy(v) for k, v in data.items() if k not in _KNOWN_KEYS}
     return Session(
         root=Path(root),
@@ -286,6 +293,7 @@ def session_from_dict(data: Any, root: Path, *, source: Path | None = None) -> S
         units=units,
         piano_pose=piano_pose,
         piano_registration=registration,
+        detectors=detectors,
         extra=extra,
     )
 
@@ -343,6 +351,17 @@ def _check_videos(data: dict[str, Any], cameras: list[str], check: _Checker) -> 
             )
         check.relative_path(videos, camera, key_name=f"videos.{camera}")
     return dict(videos)
+
+
+def _check_detectors(detectors: Any, cameras: list[str], check: _Checker) -> dict[str, str]:
+    if not isinstance(detectors, dict):
+        check.fail("detectors", "must be an object of camera name -> detector")
+    for camera, source in detectors.items():
+        if camera not in cameras:
+            check.fail("detectors", f"names {camera!r}, which is not one of 'cameras'")
+        if not isinstance(source, str) or not source or len(source) > 200:
+            check.fail(f"detectors.{camera}", "must be a short non-empty string")
+    return dict(detectors)
 
 
 def _check_sync(sync: Any, cameras: list[str], check: _Checker) -> SyncOffsets:

@@ -141,6 +141,97 @@ def registration_lines(report: dict[str, Any]) -> list[str]:
     return [line]
 
 
+#: A detected hand is taken to show the true hand whose projected joints lie nearest (median
+#: over its joints) when that is within this many pixels at 1920 px width...
+IDENTITY_GATE_PX_AT_1920 = 60.0
+#: ... and less than this share of the distance to the other true hand.
+IDENTITY_CLEAR_SHARE = 0.5
+
+
+def hand_identity_report(
+    path: str | os.PathLike[str], *, capture: Capture | None = None
+) -> dict[str, Any]:
+    """How the triangulation labelled the detector's hands (beside the contract's object):
+    per camera-frame on the common timeline, ``relabelled`` counts the detected hands it gave
+    to the other hand and ``set_aside`` those it dropped as a hand found twice. For a synthetic
+    session, against the true hands each detection shows (its nearest true hand projected):
+    ``swapped`` the detections labelled with the wrong hand, ``corrected`` those of them given
+    to the right one, ``miscorrected`` right labels changed, ``doubles`` detections of a hand
+    that the other label of the camera-frame shows too. ``None`` figures until triangulated."""
+    from pipeline.data.keypoints2d import load_keypoints2d
+    from pipeline.reconstruction.triangulation import common_timeline_detections, read_keypoints3d
+
+    capture = load_capture(path) if capture is None else capture
+    root = capture.session.root
+    report = dict.fromkeys(
+        ("relabelled", "set_aside", "swapped", "corrected", "miscorrected", "doubles")
+    )
+    if not results_file(root, KEYPOINTS3D_FILE).is_file():
+        return report
+    result = read_keypoints3d(root, capture.calibration)
+    own = np.arange(2)
+    given = own if result.detection_hands is None else result.detection_hands  # (C, F, 2)
+    keypoints = load_keypoints2d(capture.session.keypoints2d_path, capture.session.cameras)
+    detections = common_timeline_detections(capture, keypoints)
+    frames = min(detections.frame_count, len(result.xyz))
+    detected = (detections.score[:, :frames] > 0).any(axis=-1)  # (C, F, 2)
+    given = np.broadcast_to(given, (*detected.shape[:2], 2))[:, :frames]
+    report["relabelled"] = int((detected & (given == own[::-1])).sum())
+    report["set_aside"] = int((detected & (given < 0)).sum())
+    truth_path = ground_truth_file(root, TRUE_JOINTS_FILE)
+    if truth_path.parent.is_dir():
+        truth = _joint_array(truth_path, read_npz(truth_path, ["xyz"])["xyz"], "xyz")
+        shows = _true_hands_shown(capture, detections.xy[:, :frames], truth[:frames])
+        report |= _identity_against_truth(shows, detected, given)
+    return report
+
+
+def _true_hands_shown(capture: Capture, xy: NDArray, truth: NDArray) -> NDArray[np.int64]:
+    """``(C, F, 2)`` the true hand each detected hand shows (-1: neither clearly)."""
+    shows = np.full(xy.shape[:3], -1, dtype=np.int64)
+    for c, camera in enumerate(capture.calibration):
+        frames = min(len(truth), xy.shape[1])
+        projected = camera.project(truth[:frames])  # (F, 2, 21, 2)
+        with np.errstate(invalid="ignore"):
+            gap = np.linalg.norm(xy[c, :frames, :, None] - projected[:, None], axis=-1)
+            gap = np.nanmedian(np.where(np.isnan(gap), np.inf, gap), axis=-1)  # (F, s, k)
+        near, far = gap.min(axis=-1), gap.max(axis=-1)
+        gate = IDENTITY_GATE_PX_AT_1920 * camera.size[0] / 1920
+        clear = (near < gate) & (near < IDENTITY_CLEAR_SHARE * far)
+        shows[c, :frames] = np.where(clear, gap.argmin(axis=-1), -1)
+    return shows
+
+
+def _identity_against_truth(shows, detected, given) -> dict[str, int]:
+    own = np.arange(2)
+    known = detected & (shows >= 0)
+    double = known & (shows == shows[..., ::-1]) & detected[..., ::-1]
+    swapped = known & (shows != own) & ~double
+    return {
+        "swapped": int(swapped.sum()),
+        "corrected": int((swapped & (given == shows)).sum()),
+        "miscorrected": int((known & (shows == own) & ~double & (given != own)).sum()),
+        "doubles": int(double.sum()),
+    }
+
+
+def hand_identity_lines(report: dict[str, Any]) -> list[str]:
+    """:func:`hand_identity_report` as lines for a person (nothing before triangulation)."""
+    if report["relabelled"] is None:
+        return []
+    line = (
+        f"{'hand labels':<22}{report['relabelled']:,} detected hands given to the other hand, "
+        f"{report['set_aside']:,} set aside as found twice"
+    )
+    if report["swapped"] is not None:
+        share = report["corrected"] / report["swapped"] if report["swapped"] else 1.0
+        line += (
+            f"; of {report['swapped']:,} swapped by the detector {share:.1%} corrected, "
+            f"{report['miscorrected']:,} right labels changed, {report['doubles']:,} doubles"
+        )
+    return [line]
+
+
 def _true_pose(path: Path) -> NDArray[np.float64]:
     """``ground_truth/registration.json``'s ``world_to_piano`` (4, 4); the identity without it
     (the generator's calibration is in the piano frame)."""

@@ -57,6 +57,8 @@ from pipeline.core.progress import Progress, no_progress
 from pipeline.core.skeleton import HANDS, JOINTS
 from pipeline.data.calibration import UNDISTORT_TOLERANCE_PX, Calibration
 from pipeline.data.capture import Capture
+from pipeline.data.detector_profile import DetectorProfile
+from pipeline.data.detector_sources import session_profile
 from pipeline.data.keypoints2d import (
     CameraKeypoints,
     Keypoints2D,
@@ -165,6 +167,10 @@ class TriangulationResult:
         aside as the other hand found twice); ``None``: every detection to its own hand.
         ``inliers`` and ``reproj_error`` are the detections' as detected: those of a detection
         given to the other hand are against that hand's point.
+    landmarks
+        ``(F, 2, 21, 3)`` float32 metres: the points the detections agree on, where a detector
+        profile moved them to the hand model's joints (``xyz``); ``None``: ``xyz`` are those
+        points. Reprojections (``reproj_error``) are the landmarks'.
     """
 
     xyz: NDArray[np.float32]
@@ -176,6 +182,25 @@ class TriangulationResult:
     summary: dict[str, Any] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     detection_hands: NDArray[np.int8] | None = None
+    landmarks: NDArray[np.float32] | None = None
+
+    @property
+    def seen_points(self) -> NDArray[np.float32]:
+        """``(F, 2, 21, 3)`` the points the detections reproject against: the landmarks."""
+        return self.xyz if self.landmarks is None else self.landmarks
+
+    def with_joints_of(self, profile: DetectorProfile | None) -> TriangulationResult:
+        """This result with ``xyz`` moved from the detector's landmarks to the hand model's
+        joints as ``profile`` places them (:mod:`pipeline.reconstruction.landmarks`)."""
+        if profile is None:
+            return self
+        from pipeline.reconstruction.landmarks import landmarks_to_joints
+
+        points = self.seen_points
+        summary = self.summary | {"detector_profile": profile.detector}
+        return replace(
+            self, xyz=landmarks_to_joints(points, profile), landmarks=points, summary=summary
+        )
 
     def summary_lines(self) -> list[str]:
         """What the stage did, for a terminal: the shares triangulated and kept, the warnings."""
@@ -407,12 +432,15 @@ def retriangulate_frames(
     overrides: DetectionOverrides,
     *,
     min_views: int = 2,
+    profile: DetectorProfile | None = None,
 ) -> TriangulationResult:
     """``result`` with the common ``frames`` triangulated again, as after new overrides.
 
     The thresholds are ``result``'s (so the other frames stay comparable), and the frames are
     triangulated on their own: the clean-up passes that look at neighbouring frames see only
-    these. Running the whole stage again gives the same answer up to those passes.
+    these. Running the whole stage again gives the same answer up to those passes. ``profile``
+    (the session's detector profile) moves the new frames' landmarks to joints as the stage
+    did.
     """
     frames = np.unique(np.asarray(frames, dtype=np.int64))
     if frames.size == 0:
@@ -425,11 +453,22 @@ def retriangulate_frames(
         min_views=min_views,
         overrides=DetectionOverrides(overrides.force_in[:, frames], overrides.force_out[:, frames]),
         uncertainty_px=detections.uncertainty_px[:, frames],
-    )
+    ).with_joints_of(profile)
     xyz, inliers, error = (np.array(a) for a in (result.xyz, result.inliers, result.reproj_error))
     xyz[frames], inliers[:, frames], error[:, frames] = part.xyz, part.inliers, part.reproj_error
+    landmarks = None
+    if result.landmarks is not None or part.landmarks is not None:
+        landmarks = np.array(result.seen_points)
+        landmarks[frames] = part.seen_points
     hands = _merged_hands(result, part, frames)
-    return replace(result, xyz=xyz, inliers=inliers, reproj_error=error, detection_hands=hands)
+    return replace(
+        result,
+        xyz=xyz,
+        inliers=inliers,
+        reproj_error=error,
+        detection_hands=hands,
+        landmarks=landmarks,
+    )
 
 
 def _merged_hands(result: TriangulationResult, part: TriangulationResult, frames):
@@ -490,8 +529,9 @@ def run_triangulation(
     if overrides is None:
         overrides, override_warnings = overrides_from_session(session, frame_count)
         warnings += override_warnings
+    profile = session_profile(session)
     progress(0.1, "triangulating")
-    return triangulate(
+    result = triangulate(
         detections.xy,
         detections.score,
         calibration,
@@ -502,6 +542,7 @@ def run_triangulation(
         progress=Progress(lambda fraction, message: progress(0.1 + 0.9 * fraction, message)),
         warnings=warnings,
     )
+    return result.with_joints_of(profile)
 
 
 def write_keypoints3d(session_root: str | os.PathLike[str], result: TriangulationResult) -> Path:
@@ -509,14 +550,18 @@ def write_keypoints3d(session_root: str | os.PathLike[str], result: Triangulatio
 
     ``xyz`` float32 (F, 2, 21, 3), ``inliers`` bool (C, F, 2, 21), ``reproj_error`` float32
     (C, F, 2, 21), and beyond the contract ``threshold_px`` (C,) (so that frames triangulated
-    again later use the same thresholds) and ``detection_hands`` (C, F, 2) int8 where a
-    detection was given to the other hand (see :class:`TriangulationResult`). The ``results``
-    folder is made if needed.
+    again later use the same thresholds), ``detection_hands`` (C, F, 2) int8 where a
+    detection was given to the other hand and ``landmarks`` (F, 2, 21, 3) where a detector
+    profile moved them to ``xyz`` (see :class:`TriangulationResult`). The ``results`` folder is
+    made if needed.
     """
     target = results_file(Path(session_root), KEYPOINTS3D_FILE)
     target.parent.mkdir(parents=True, exist_ok=True)
-    hands = result.detection_hands
-    extra = {} if hands is None else {"detection_hands": np.asarray(hands, dtype=np.int8)}
+    extra = {}
+    if result.detection_hands is not None:
+        extra["detection_hands"] = np.asarray(result.detection_hands, dtype=np.int8)
+    if result.landmarks is not None:
+        extra["landmarks"] = np.asarray(result.landmarks, dtype=np.float32)
     with atomic_path(target, suffix=".npz") as tmp:
         np.savez_compressed(
             tmp,
@@ -566,6 +611,9 @@ def read_keypoints3d(
     hands = arrays.get("detection_hands")
     if hands is not None and (hands.shape != expected[:3] or np.any((hands < -1) | (hands > 1))):
         raise InputError(path, f"'detection_hands' must be {expected[:3]} of -1, 0 or 1")
+    landmarks = arrays.get("landmarks")
+    if landmarks is not None and landmarks.shape != xyz.shape:
+        raise InputError(path, f"'landmarks' must be {xyz.shape} as 'xyz', got {landmarks.shape}")
     return TriangulationResult(
         xyz=xyz.astype(np.float32),
         inliers=inliers.astype(bool),
@@ -573,6 +621,7 @@ def read_keypoints3d(
         threshold_px=threshold.astype(np.float64),
         cameras=tuple(cameras),
         detection_hands=None if hands is None else hands.astype(np.int8),
+        landmarks=None if landmarks is None else landmarks.astype(np.float32),
     )
 
 

@@ -41,6 +41,7 @@ from pipeline.core.piano import GRAND, KEY_COUNT, key_under_point, press_depth
 from pipeline.core.progress import Progress, no_progress
 from pipeline.core.rigid import invert_rigid, rigid_from
 from pipeline.core.skeleton import FINGERTIPS, SIDES
+from pipeline.data import detector_sources
 from pipeline.data.calibration import METRES_PER_UNIT, Calibration, Camera, save_calibration
 from pipeline.data.detector_profile import builtin_profile
 from pipeline.data.keypoints2d import write_keypoints2d
@@ -563,8 +564,18 @@ def _write_session_json(folder: Path, cameras, offsets, midi_offset_s, with_vide
             "detections": "detected" if options.detect else options.detections,
             "world": options.world,
         },
+        "detectors": dict.fromkeys(cameras, _detector_source(options)),
     }
     _write_json(folder / SESSION_FILE, data)
+
+
+def _detector_source(options: DemoOptions) -> str:
+    """``session.json``'s ``detectors`` entry of every camera (:mod:`detector_sources`)."""
+    if options.detect:
+        return detector_sources.BUILTIN
+    if options.detections == "realistic":
+        return detector_sources.SYNTHETIC_REALISTIC
+    return detector_sources.SYNTHETIC_NOISE
 
 
 def _notes_text(options: DemoOptions, with_video: bool) -> str:
