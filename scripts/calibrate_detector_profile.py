@@ -27,7 +27,7 @@ import json
 import math
 import subprocess
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +57,7 @@ from pipeline.synthetic.realistic_detections import (  # noqa: E402
     OK,
     SWAP,
     classify_hands,
+    detect_realistic,
     undo_swaps,
 )
 
@@ -111,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         for folder in args.sessions:
             measure_2d_and_events(Path(folder), offset, edges, pooled)
         profile = build_profile(args.detector, edges, offset, pooled)
+        profile = match_correlation_times(profile, [Path(f) for f in args.sessions], pooled)
         write_profile(args.out, profile)
         if args.markdown:
             Path(args.markdown).write_text(markdown(profile, pooled), encoding="utf-8")
@@ -233,7 +235,7 @@ def measure_2d_and_events(folder: Path, offset, edges, pooled: Pooled) -> None:
         bins = offsets_profile.angle_bin(view_angles(seen, cam.center))  # (F, 2)
         fixed_xy, _ = undo_swaps(m.xy[camera], m.score[camera], outcomes)
         error = (fixed_xy - biased) * scale  # (F, 2, 21, 2)
-        shift = np.nanmedian(np.where(np.isnan(error), np.nan, error), axis=2)  # (F, 2, 2)
+        shift = _hand_shift(error)
         residual = error - shift[:, :, None]
         found = outcomes.source >= 0
         radial = np.linalg.norm(residual, axis=-1)
@@ -460,6 +462,64 @@ def build_profile(detector: str, edges, offset, pooled: Pooled) -> DetectorProfi
     )
 
 
+#: The correlation times (frames) tried when matching the generator's to the detector's.
+CORRELATION_GRID = (0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 12.0, 20.0, 30.0, 50.0)
+
+
+def match_correlation_times(profile: DetectorProfile, folders, pooled: Pooled) -> DetectorProfile:
+    """The time constants with which the realistic model's draws measure as the detector's did.
+
+    The lag-1 estimate is biased (the tail and the shift's removal decorrelate it, the core's
+    cut at :data:`CORE_LIMIT` too), so the constants measured are not the generator's: each is
+    found by drawing the sessions again with candidate constants, measuring them the same way,
+    and interpolating to the detector's figure."""
+    targets = {
+        "joint_noise_frames": _correlation_frames(np.concatenate(pooled.lag)),
+        "hand_shift_frames": _correlation_frames(np.concatenate(pooled.shift_lag)),
+    }
+    materials = [read_material(folder) for folder in folders]
+    for name, target in targets.items():
+        measured = []
+        for tau in CORRELATION_GRID:
+            candidate = replace(profile, **{name: tau})
+            measured.append(_redrawn_correlations(candidate, materials)[name])
+        # The measure grows with the constant; interpolate on the grid (clamped at its ends).
+        order = np.maximum.accumulate(np.array(measured))
+        profile = replace(profile, **{name: float(np.interp(target, order, CORRELATION_GRID))})
+    measured_on = {**profile.measured_on, "lag1_estimate_frames": targets}
+    return replace(profile, measured_on=measured_on)
+
+
+def _redrawn_correlations(profile: DetectorProfile, materials) -> dict[str, float]:
+    rng = np.random.default_rng(0)
+    lag, shift_lag = [], []
+    for m in materials:
+        for camera in m.cameras:
+            cam = m.calibration[camera]
+            seen = joints_at_video_frames(m.joints, m.offsets[camera], len(m.xy[camera]))
+            drawn = detect_realistic(seen, cam, profile, rng)
+            landmarks = cam.project(profile.landmarks(seen))
+            outcomes = classify_hands(drawn.xy, landmarks, cam.size)
+            xy, _ = undo_swaps(drawn.xy, drawn.score, outcomes)
+            error = (xy - landmarks) * (REFERENCE_WIDTH_PX / cam.size[0])
+            shift = _hand_shift(error)
+            residual = error - shift[:, :, None]
+            lag.append(_lag_pairs(residual, np.linalg.norm(residual, axis=-1)))
+            shift_lag.append(_shift_pairs(shift, outcomes.source >= 0))
+    return {
+        "joint_noise_frames": _correlation_frames(np.concatenate(lag)),
+        "hand_shift_frames": _correlation_frames(np.concatenate(shift_lag)),
+    }
+
+
+def _hand_shift(error: np.ndarray) -> np.ndarray:
+    """``(F, 2, 2)`` the median of a hand's landmark errors ``(F, 2, 21, 2)``; NaN if none."""
+    found = np.isfinite(error[:, :, 0, 0])
+    shift = np.full((*error.shape[:2], 2), np.nan)
+    shift[found] = np.median(error[found], axis=1)
+    return shift
+
+
 def _mad_sigma(values: np.ndarray) -> float:
     values = values[np.isfinite(values)]
     if len(values) == 0:
@@ -527,8 +587,11 @@ def markdown(profile: DetectorProfile, pooled: Pooled) -> str:
         lines.append(f"| {name} | {share:.3f} | {chain.mean_run_frames:.1f} | {enter} |")
     lines += [
         "",
-        f"Correlation times: joint error {profile.joint_noise_frames:.1f} frames, "
-        f"hand shift {profile.hand_shift_frames:.1f} frames.",
+        "Correlation times (the generator's AR(1) constants, matched so that its draws measure "
+        f"as the detector's; the detector's lag-1 estimates in brackets): joint error "
+        f"{profile.joint_noise_frames:.1f} frames ({_lag1(profile, 'joint_noise_frames')}), "
+        f"hand shift {profile.hand_shift_frames:.1f} frames "
+        f"({_lag1(profile, 'hand_shift_frames')}).",
         "",
         "Per camera:",
         "",
@@ -543,6 +606,11 @@ def markdown(profile: DetectorProfile, pooled: Pooled) -> str:
             f"{row['p90_px_1280']:.1f} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _lag1(profile: DetectorProfile, name: str) -> str:
+    value = profile.measured_on.get("lag1_estimate_frames", {}).get(name)
+    return "n/a" if value is None else f"{value:.1f}"
 
 
 def _overall_share(sequences) -> float:

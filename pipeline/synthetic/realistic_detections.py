@@ -5,9 +5,10 @@ what MediaPipe Hands does on our renders (:mod:`pipeline.data.detector_profile`;
 docs/synthetic.md, "Detections"):
 
 - the landmarks are not the joints: each sits at the joint plus a measured offset in the joint's
-  anatomical frame (the fingertip at the finger's end, the others on the visible surface);
-- around that place, per joint and view angle, a Gaussian core with a heavy tail, correlated over
-  frames, plus a shift shared by the hand's landmarks, correlated over frames;
+  anatomical frame (mostly towards the wrist and out of the back of the hand);
+- around that place, per joint and view angle, a Gaussian core with a heavy tail (a joint's
+  error and its membership of the tail both correlated over frames), plus a shift shared by the
+  hand's landmarks, correlated over frames;
 - whole-hand events as two-state Markov chains over each camera's frames: a hand missed, a hand
   given the other hand's label (swapped), a hand detected under both labels (doubled: the other
   hand is then not reported);
@@ -26,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import ndtr, ndtri
 
 from pipeline.core.skeleton import HANDS, JOINTS
 from pipeline.data.calibration import Camera
@@ -71,7 +73,10 @@ def detect_realistic(
     bins = profile.angle_bin(view_angles(joints, camera.center))  # (F, 2)
     sigma = profile.sigma_px[bins] * scale  # (F, 2, 21)
     core = _ar1(rng, (frames, HANDS, JOINTS, 2), profile.joint_noise_frames)
-    tail = rng.random((frames, HANDS, JOINTS)) < profile.tail_share[bins]
+    # A joint stays in the tail for a while, as its core error stays put: the detector errs the
+    # same way on similar frames (a persistent thumb misplacement, not a flicker).
+    tail_level = _ar1(rng, (frames, HANDS, JOINTS), profile.joint_noise_frames)
+    tail = tail_level < ndtri(np.clip(profile.tail_share[bins], 1e-12, 1 - 1e-12))
     spread = np.where(tail, profile.tail_scale[bins], 1.0) * sigma
     shift = _ar1(rng, (frames, HANDS, 1, 2), profile.hand_shift_frames)
     shift = shift * (profile.hand_shift_px[bins] * scale)[..., None, None]
@@ -146,16 +151,10 @@ def _hand_scores(events: HandEvents, profile: DetectorProfile, rng):
     """``(F, 2)`` one score per hand, slowly varying, from the profile's quantiles; and the
     ``(F, 2)`` latent level they are drawn at, which ranks two hands whatever their events."""
     latent = _ar1(rng, events.miss.shape, profile.hand_shift_frames)
-    u = 0.5 * (1.0 + _erf(latent / math.sqrt(2.0)))
+    u = ndtr(latent)
     correct = np.interp(u, profile.score_levels, profile.score_quantiles["correct"])
     wrong = np.interp(u, profile.score_levels, profile.score_quantiles["wrong"])
     return np.where(events.swap | events.double, wrong, correct), latent
-
-
-def _erf(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    from scipy.special import erf
-
-    return erf(x)
 
 
 def _label(hands_xy, scores, rank, events: HandEvents, rng):
