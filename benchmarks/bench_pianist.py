@@ -1,7 +1,7 @@
 """The virtual pianist on real repertoire: key-press F1 per piece, errors grouped by cause.
 
 Run ``python benchmarks/bench_pianist.py [--seconds S] [--hand-scales 0.9,1.0,1.1] [--only TEXT]
-[--set dev|held-out|all] [--cut-windows L [--cut-step S]]``. Material
+[--set dev|held-out|all] [--cut-windows L [--cut-step S] [--cut-only]]``. Material
 (``pipeline/synthetic/repertoire.py``): every keyboard piece of music21's corpus (piano staves,
 hands chosen by the pianist as for a user's MIDI file), the project's own pieces (Für Elise with
 its hands and split by the pianist, ``resources/midi/``) and generated stress cases. Each is
@@ -15,7 +15,8 @@ at every hand scale, and measured on:
 - with ``--cut-windows L``: every window of ``L`` seconds (one starting every ``--cut-step``
   seconds, and one ending at the excerpt's end) cut out of the score
   (:func:`pipeline.core.midi.cut_window`: notes struck in it, clipped at its end, the pedal
-  clipped) and performed on its own, as a user's window is: the lowest and the median F1.
+  clipped) and performed on its own, as a user's window is: the lowest and the median F1
+  (``--cut-only``: these alone, each window's F1 printed).
 
 Pieces marked ``held_out`` are never used for tuning; the summary gives them apart.
 Takes about a minute per 30 s of music and hand scale on one core.
@@ -157,9 +158,16 @@ def main(argv: list[str] | None = None) -> int:
         help="also perform every window of this many seconds (at least 5) cut from the score",
     )
     parser.add_argument("--cut-step", type=float, default=2.5, help="seconds between windows")
+    parser.add_argument(
+        "--cut-only",
+        action="store_true",
+        help="with --cut-windows, only the cut windows (not the whole excerpt)",
+    )
     args = parser.parse_args(argv)
     if args.cut_windows and not (args.cut_windows >= 5.0 and args.cut_step > 0):
         parser.error("--cut-windows needs at least 5 s and --cut-step above 0")
+    if args.cut_only and not args.cut_windows:
+        parser.error("--cut-only needs --cut-windows")
     scales = [float(s) for s in args.hand_scales.split(",")]
 
     rows = []
@@ -171,6 +179,11 @@ def main(argv: list[str] | None = None) -> int:
             continue
         for scale in scales:
             t0 = time.perf_counter()
+            if args.cut_only:
+                cut = cut_window_f1(score, scale, args.cut_windows, args.cut_step, args.seed)
+                rows.append((kind, name, scale, held_out, None, None, [f for _, f in cut]))
+                _print_cut(kind, name, scale, held_out, cut, args.cut_windows, t0)
+                continue
             played = perform_score(score, hand_scale=scale, seed=args.seed)
             report = diagnose(
                 played.notes,
@@ -223,15 +236,30 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _print_cut(kind, name, scale, held_out, cut, length_s: float, t0: float) -> None:
+    """One line for a piece's cut windows alone (``--cut-only``): each window's start and F1."""
+    mark = " (held out)" if held_out else ""
+    each = ", ".join(f"{start:.1f} s {f1:.4f}" for start, f1 in cut)
+    line = (
+        f"{kind:8s} {name[:34]:34s}{mark} hand {scale:.1f}  {len(cut)} cut {length_s:g} s windows"
+    )
+    if cut:
+        lowest, median = min(f for _, f in cut), statistics.median(f for _, f in cut)
+        line += f": lowest {lowest:.4f}, median {median:.4f} ({each})"
+    print(f"{line}  [{time.perf_counter() - t0:.0f} s]", flush=True)
+
+
 def _summary(rows, window_s: float) -> str:
     """One line of figures over benchmark rows ``(kind, name, scale, held_out, f1, worst
-    window, cut-window F1s)``."""
-    f1 = [r[4] for r in rows]
+    window, cut-window F1s)``; ``f1`` and the worst window are ``None`` with ``--cut-only``."""
+    f1 = [r[4] for r in rows if r[4] is not None]
     worst = [r[5] for r in rows if r[5] is not None]
-    line = (
-        f"{len(rows):3d} performances: F1 min {min(f1):.4f} median {statistics.median(f1):.4f}; "
-        f"worst {window_s:g} s window {min(worst):.4f}; below 0.97: {sum(v < 0.97 for v in f1)}"
-    )
+    line = f"{len(rows):3d} performances"
+    if f1:
+        line += (
+            f": F1 min {min(f1):.4f} median {statistics.median(f1):.4f}; worst {window_s:g} s "
+            f"window {min(worst):.4f}; below 0.97: {sum(v < 0.97 for v in f1)}"
+        )
     cut = [f for r in rows for f in r[6]]
     if cut:
         line += (

@@ -4,14 +4,17 @@ A score's durations and chords are written for the sound, not for one hand's rea
 fingering and the key strokes the pianist:
 
 - **rolls** a chord that one hand cannot span (or that has more than five notes for it): its
-  notes are played in groups from the bottom up, each group ``ROLL_STEP_S`` after the last (two
-  frames at 59.94 fps, inside the chord's first frames), a group released as the next is struck
-  when the hand cannot hold both;
+  notes are played in groups from the bottom up, each group ``ROLL_STEP_S`` after the last
+  note of the one before (two frames at 59.94 fps, inside the chord's first frames); as a group
+  is struck, the notes the hand cannot keep down with it are let go (the pedal holds them), the
+  others stay down;
 - **releases** a held note early when the same hand must press a key out of the held finger's
   reach (the pedal, not the finger, holds such a note in a real performance): it ends
   ``RELEASE_LEAD_S`` before that key is struck, or halfway to it for a short note;
 - **leaps ahead**: a hand's notes end early enough (by at most half their length) for it to
   reach its next chord when that lies beyond half its reach;
+- holds every note over at least one frame time (a note cut to a millisecond by a window's
+  end falls between two frames, where no key is down);
 - leaves unplayed a note that no hand can reach in time even rolled (for example the upper note
   of two that one hand must strike four octaves apart): it stays in the performance's notes, is
   counted as a miss, and is reported in one line.
@@ -143,14 +146,21 @@ def roll_chords(
             ):
                 played[np.concatenate(groups[k:])] = False
                 break
-            # Never earlier than the score has a note (a chord's notes may start a little apart).
-            onset[group] = np.maximum(notes.onset_s[group], onset[chord].min() + k * ROLL_STEP_S)
+            # Never earlier than the score has a note (a chord's notes may start a little apart),
+            # and a step after the last note of the group before: a humanized note struck late
+            # in it is still held for two frames before it is let go.
+            start = onset[chord].min() if k == 0 else onset[groups[k - 1]].max() + ROLL_STEP_S
+            onset[group] = np.maximum(notes.onset_s[group], start)
             rolled[group] = k > 0
             offset[group] = np.maximum(offset[group], onset[group] + MIN_HOLD_S)
             if k > 0:
-                # The earlier group is let go as this one is struck (the pedal holds the sound).
-                earlier = groups[k - 1]
-                offset[earlier] = np.minimum(offset[earlier], onset[group[0]] - 1e-3)
+                # What the hand cannot hold with this group is let go as it is struck (the
+                # pedal holds the sound); the rest stays down, as the score has it.
+                held = np.concatenate(groups[:k])
+                held = held[offset[held] > onset[group].min()]
+                kept = _kept_with(group, held, x, mx, fingers, hand_scale, costs)
+                let_go = np.setdiff1d(held, kept)
+                offset[let_go] = np.minimum(offset[let_go], onset[group].min() - 1e-3)
     performed = Notes._trusted(onset, np.maximum(offset, onset), *notes._arrays()[2:])
     return Articulation(performed, played, rolled, articulation.released)
 
@@ -209,7 +219,9 @@ def leap_ahead(
 
     A move of ``d`` metres beyond half the hand's reach takes ``LEAP_BASE_S + d / LEAP_SPEED_M_S``
     (the wrist leaves ahead of time, as a pianist's does); the notes before it are shortened to
-    make that gap, by at most half their length.
+    make that gap, by at most half their length. The groups of a rolled chord are one gesture,
+    not leaps: the roll's step is the hand's time to go from one to the next, and its groups are
+    let go as the next is struck already (:func:`roll_chords`).
     """
     costs = costs or FingeringCosts()
     notes = articulation.notes
@@ -219,7 +231,7 @@ def leap_ahead(
     reach = max(costs.max_span.values()) * costs.white_pitch_m * hand_scale
     for chord, following in _successive_events(onset, np.where(articulation.played, hands, -1)):
         move = abs(float(np.mean(x[following]) - np.mean(x[chord]))) - reach / 2
-        if move <= 0:
+        if move <= 0 or np.all(articulation.rolled[following]):
             continue
         leave = onset[following].min() - (LEAP_BASE_S + move / LEAP_SPEED_M_S)
         length = offset[chord] - onset[chord]
@@ -285,11 +297,48 @@ def _groups(chord, mx, fingers, scale, costs) -> list[NDArray[np.int64]]:
     return groups
 
 
+def _kept_with(group, held, x, mx, fingers, scale, costs) -> NDArray[np.int64]:
+    """The notes of ``held`` (a roll's earlier groups) that the hand can keep down with
+    ``group``: taken from the nearest to the group outwards while all of them together still
+    fit as fingered."""
+    order = held[np.argsort(np.abs(x[held] - np.mean(x[group])), kind="stable")]
+    kept = np.array([], dtype=np.int64)
+    for i in order:
+        trial = np.concatenate([kept, [i], group])
+        if _fits(trial[np.argsort(mx[trial], kind="stable")], mx, fingers, scale, costs):
+            kept = np.append(kept, i)
+    return kept
+
+
 def _too_far(before, group, x, scale, costs) -> bool:
     """Whether the hand cannot get from one group of a roll to the next in ``ROLL_STEP_S``: it
     may move by at most ``ROLL_REACH`` of its widest span."""
     reach = max(costs.max_span.values()) * costs.white_pitch_m * scale
     return bool(abs(np.mean(x[group]) - np.mean(x[before])) > ROLL_REACH * reach)
+
+
+def hold_a_frame(articulation: Articulation, fps: float) -> Articulation:
+    """Hold every played note over at least one frame time ``i / fps``.
+
+    A note shorter than a frame may fall between two frame times (a window cut just after a
+    chord is struck, a hurried roll): the piano roll gives it the frame nearest its onset,
+    which a key struck and let go between the two never is down at. No key is struck and let
+    go in a millisecond; such a note is held to halfway between the first frame time at or
+    after its onset and the next (never into the next strike of its key).
+    """
+    notes = articulation.notes
+    onset, offset = notes.onset_s, notes.offset_s.copy()
+    first = np.ceil(onset * fps - 1e-9)
+    short = articulation.played & (offset * fps <= first + 1e-9)
+    for i in np.flatnonzero(short):
+        again = onset[(notes.key == notes.key[i]) & (onset > onset[i])]
+        end = (first[i] + 0.5) / fps
+        if not len(again) or end < again.min() - 1e-3:
+            offset[i] = end
+    if np.array_equal(offset, notes.offset_s):
+        return articulation
+    performed = Notes._trusted(onset, offset, *notes._arrays()[2:])
+    return Articulation(performed, articulation.played, articulation.rolled, articulation.released)
 
 
 def clear_of_frames(

@@ -17,6 +17,7 @@ from pipeline.synthetic.pianist.articulation import (
     Articulation,
     as_played,
     clear_of_frames,
+    hold_a_frame,
     leap_ahead,
     release_held,
     roll_chords,
@@ -168,7 +169,7 @@ def plan_performance(
     articulation = _articulate(notes, hands, hand_scale, geometry)
     if len(times_s) > 1:
         fps = 1.0 / float(np.median(np.diff(times_s)))
-        articulation = clear_of_frames(articulation, notes, fps)
+        articulation = hold_a_frame(clear_of_frames(articulation, notes, fps), fps)
     performed = articulation.notes
     fingers = _fingering(performed, hands, articulation.played, hand_scale, geometry)
     frames = len(times_s)

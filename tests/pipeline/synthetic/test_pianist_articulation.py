@@ -67,6 +67,53 @@ def test_a_smaller_hand_rolls_a_five_note_octave_and_misses_none():
     assert not any(rolled[1.1])
 
 
+def _frame_times_held(notes):
+    """(n,) how many frame times ``i / FPS`` each note holds (``onset <= t < offset``)."""
+    t = np.arange(int(notes.end_s * FPS) + 2) / FPS
+    return np.array(
+        [
+            np.count_nonzero((t >= a) & (t < b))
+            for a, b in zip(notes.onset_s, notes.offset_s, strict=True)
+        ]
+    )
+
+
+def test_a_roll_lets_go_only_what_the_hand_cannot_keep_and_not_before_two_frames():
+    # The five-note octave at hand 0.9, its notes humanized a few milliseconds apart: of the
+    # group struck first, the notes the hand cannot keep with the top note are let go as it
+    # comes, but not before two frames (the wrist's leap ahead does not shorten a roll's
+    # groups); the others stay down as written.
+    onset = 1.0 + np.array([0.0, 0.0, 0.008, 0.012, 0.004, 0.010])
+    pitch = [48, 60, 64, 67, 69, 72]
+    notes, p = plan(onset, [0.6] * 6, pitch, hands=[0, 1, 1, 1, 1, 1], hand_scale=0.9)
+    performed, art = p.notes, p.articulation
+    rolled = np.flatnonzero(art.rolled)
+    first = np.setdiff1d(np.arange(1, 6), rolled)
+    assert len(rolled) and len(first)
+    top = performed.onset_s[rolled].min()
+    assert top >= performed.onset_s[first].max() + ROLL_STEP_S - 1e-9
+    let_go = first[performed.offset_s[first] < top]
+    kept = np.setdiff1d(first, let_go)
+    assert len(let_go) and len(kept)
+    assert np.all(_frame_times_held(performed)[let_go] >= 2)
+    assert np.allclose(performed.offset_s[kept], notes.offset_s[kept], atol=0.005)
+    # The thumb and the little finger an octave apart with the fingers between is what the
+    # small hand cannot hold; the thumb goes.
+    assert 1 in let_go
+
+
+def test_a_chord_cut_just_after_it_is_struck_is_held_over_a_frame():
+    # A window that ends a millisecond after a chord: its notes hold no frame time as cut, and
+    # the roll gives a note that holds none the frame nearest its onset, which a key struck
+    # and let go between two frames is never down at.
+    onset = np.array([1.006, 1.006, 1.006, 1.5])
+    notes, p = plan(onset, [0.001] * 3 + [0.3], [60, 64, 67, 60], hands=[1, 1, 1, 1])
+    held = _frame_times_held(p.notes)
+    assert np.all(_frame_times_held(notes)[:3] == 0) and np.all(held == [1, 1, 1, 18])
+    assert np.all(p.notes.offset_s[:3] < 1.5)
+    assert np.array_equal(p.notes.onset_s, notes.onset_s)
+
+
 def test_notes_no_hand_can_reach_stay_in_the_score_and_are_reported():
     # Three notes spanning four octaves at once: one hand must take two of them, two octaves
     # and more apart.
