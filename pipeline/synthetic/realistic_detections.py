@@ -68,9 +68,27 @@ def detect_realistic(
     """
     frames = len(joints)
     width, height = camera.size
-    scale = width / REFERENCE_WIDTH_PX
     landmarks = camera.project(profile.landmarks(joints))  # (F, 2, 21, 2)
     bins = profile.angle_bin(view_angles(joints, camera.center))  # (F, 2)
+    hands_xy, far = _placed(landmarks, bins, profile, width / REFERENCE_WIDTH_PX, rng)
+    # A hand whose wrist is out of the picture is not found (its crop would be empty).
+    outside = ~_inside(landmarks[:, :, 0], width, height)
+    events = draw_events(bins, profile, rng, absent=outside)
+    scores, rank = _hand_scores(events, profile, rng)
+    xy, score, source = _label(hands_xy, scores, rank, events, rng)
+    return CameraDetections(
+        xy=xy.astype(np.float32),
+        score=score.astype(np.float32),
+        outlier=_outliers(source, far),
+        occluded=np.zeros((frames, HANDS, JOINTS), bool),
+    )
+
+
+def _placed(landmarks, bins, profile: DetectorProfile, scale: float, rng):
+    """Each true hand's detected landmarks ``(F, 2, 21, 2)`` pixels, and ``(F, 2, 21)`` where
+    a tail draw lies beyond :data:`OUTLIER_SIGMAS` core sigmas; ``scale`` is the image width
+    over :data:`REFERENCE_WIDTH_PX`."""
+    frames = len(landmarks)
     sigma = profile.sigma_px[bins] * scale  # (F, 2, 21)
     core = _ar1(rng, (frames, HANDS, JOINTS, 2), profile.joint_noise_frames)
     # A joint stays in the tail for a while, as its core error stays put: the detector errs the
@@ -80,23 +98,16 @@ def detect_realistic(
     spread = np.where(tail, profile.tail_scale[bins], 1.0) * sigma
     shift = _ar1(rng, (frames, HANDS, 1, 2), profile.hand_shift_frames)
     shift = shift * (profile.hand_shift_px[bins] * scale)[..., None, None]
-    hands_xy = landmarks + core * spread[..., None] + shift
     far = tail & (profile.tail_scale[bins] * np.abs(core).max(-1) > OUTLIER_SIGMAS)
-    # A hand whose wrist is out of the picture is not found (its crop would be empty).
-    outside = ~_inside(landmarks[:, :, 0], width, height)
-    events = draw_events(bins, profile, rng, absent=outside)
-    scores, rank = _hand_scores(events, profile, rng)
-    xy, score, source = _label(hands_xy, scores, rank, events, rng)
-    label = np.arange(HANDS)
-    wrong = (source >= 0) & (source != label)
+    return landmarks + core * spread[..., None] + shift, far
+
+
+def _outliers(source: NDArray[np.int64], far: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``(F, 2, 21)`` per label: the other hand's landmarks, or a far tail draw of its own."""
+    found = source >= 0
+    wrong = found & (source != np.arange(HANDS))
     kept_far = np.take_along_axis(far, np.maximum(source, 0)[..., None], axis=1)
-    outlier = wrong[..., None] | (kept_far & (source >= 0)[..., None])
-    return CameraDetections(
-        xy=xy.astype(np.float32),
-        score=score.astype(np.float32),
-        outlier=outlier,
-        occluded=np.zeros((frames, HANDS, JOINTS), bool),
-    )
+    return wrong[..., None] | (kept_far & found[..., None])
 
 
 def draw_events(
