@@ -70,6 +70,7 @@ from pipeline.data.keypoints2d import (
 from pipeline.data.layout import KEYPOINTS3D_FILE, results_file
 from pipeline.data.overrides import Verdict, checked_entries, session_entries
 from pipeline.data.session import Session
+from pipeline.reconstruction.hand_identity import settle_hand_identities
 
 __all__ = [
     "DEFAULT_SCORE_WIDENING",
@@ -704,14 +705,20 @@ def triangulate(
         uncertainty,
     )
     settings = (score_power, score_widening, min_views)
+    detected = inputs
+    frozen = (overrides.force_in | overrides.force_out).any(axis=(2, 3))
+    identities = settle_hand_identities(xy, score, calibration, frozen)
+    inputs = _in_hand_order(inputs, identities.order, frames)
     thresholds = _thresholds(threshold_px, calibration, inputs, frames, settings)
     solver = _RansacSolver(calibration, thresholds, *settings)
     xyz, inliers, reproj, _ = _solve_in_blocks(solver, inputs, progress)
-    detected = inputs
-    inputs, hand_source = _settle_hand_identities(solver, calibration, inputs, xyz, inliers, reproj)
+    inputs, hand_source = _settle_hand_identities(
+        solver, calibration, inputs, xyz, inliers, reproj, identities.order
+    )
     _untangle_hands(solver, inputs, xyz, inliers, reproj)
     _keep_joints_on_their_hands(solver, inputs, xyz, inliers, reproj)
-    hands = _hands_of_detections(hand_source)
+    seen = (detected[1] > 0).reshape(cameras, frames, HANDS, JOINTS).any(axis=-1)
+    hands = _hands_of_detections(hand_source, seen)
     inliers, reproj = _as_detected(calibration, detected, hands, xyz, inliers, reproj)
     progress(1.0, "triangulated")
     result_xyz = xyz.T.reshape(frames, HANDS, JOINTS, 3)
@@ -772,7 +779,19 @@ def _solve_in_blocks(solver: _RansacSolver, inputs, progress: Progress | None = 
     return xyz, inliers, reproj, detections
 
 
-def _settle_hand_identities(solver: _RansacSolver, calibration, inputs, xyz, inliers, reproj):
+def _in_hand_order(inputs, order, frames: int):
+    """``inputs`` with each camera-frame's detections in the hands' places ``order``
+    (C, F, 2) (:class:`HandIdentities`)."""
+    moved = np.any(order != np.arange(HANDS), axis=-1)
+    view, frame = np.nonzero(moved)
+    if view.size == 0:
+        return inputs
+    return _reordered(inputs, view, frame, order[view, frame].astype(np.int64), frames)
+
+
+def _settle_hand_identities(
+    solver: _RansacSolver, calibration, inputs, xyz, inliers, reproj, source
+):
     """Give every camera's hand detections to the hands they show, solving again in place.
 
     A real detector labels a whole hand left or right per view, and gets it wrong in some views
@@ -792,7 +811,7 @@ def _settle_hand_identities(solver: _RansacSolver, calibration, inputs, xyz, inl
     """
     cameras, points = inputs[1].shape
     frames = points // (HANDS * JOINTS)
-    source = np.tile(np.arange(HANDS, dtype=np.int8), (cameras, frames, 1))
+    source = np.array(source, dtype=np.int8)
     frozen = (inputs[2] | inputs[3]).reshape(cameras, frames, -1).any(axis=-1)
     for _ in range(_IDENTITY_ROUNDS):
         suspect = _suspect_views(inputs, inliers, cameras, frames) & ~frozen
@@ -889,15 +908,15 @@ def _reordered(inputs, view, frame, order, frames: int):
     return tuple(result)
 
 
-def _hands_of_detections(source) -> NDArray[np.int8]:
+def _hands_of_detections(source, detected) -> NDArray[np.int8]:
     """``(C, F, 2)`` the hand each detected hand went to (-1: none), from ``source`` (C, F, 2),
-    the detected hand each hand took."""
+    the detected hand each hand took; a hand not detected is its own (C, F, 2 ``detected``)."""
     hands = np.full(source.shape, -1, dtype=np.int8)
     for hand in range(HANDS):
         taken = source[..., hand]
         view, frame = np.nonzero(taken >= 0)
         hands[view, frame, taken[view, frame]] = hand
-    return hands
+    return np.where(detected, hands, np.arange(HANDS, dtype=np.int8))
 
 
 def _as_detected(calibration, detected, hands, xyz, inliers, reproj):

@@ -39,9 +39,11 @@ def calibration():
 
 
 def random_joints(frames: int, seed: int = 0) -> np.ndarray:
-    """(F, 2, 21, 3) hand-sized clouds of joints (metres) scattered over the playing area."""
+    """(F, 2, 21, 3) hand-sized clouds of joints (metres) scattered over the playing area, the
+    right hand 12-30 cm right of the left as at a piano."""
     rng = np.random.default_rng(seed)
     centres = rng.normal([0.0, 0.05, 0.06], [0.15, 0.04, 0.02], (frames, 2, 1, 3))
+    centres[:, 1, :, 0] = centres[:, 0, :, 0] + rng.uniform(0.12, 0.3, (frames, 1))
     return centres + np.clip(rng.normal(0.0, 0.03, (frames, 2, 21, 3)), -0.07, 0.07)
 
 
@@ -143,9 +145,19 @@ def swapped_hands(xy, score, views_frames):
     return xy, score
 
 
+def playing_hands(frames: int, seed: int = 0) -> np.ndarray:
+    """(F, 2, 21, 3) two hand-sized clouds of joints side by side over the keys, moving along
+    the keyboard by up to 2 cm a frame (a fast leap)."""
+    rng = np.random.default_rng(seed)
+    shape = np.clip(rng.normal(0.0, 0.03, (1, 2, 21, 3)), -0.07, 0.07)
+    track = np.cumsum(rng.uniform(-0.02, 0.02, (frames, 1, 1, 1)), axis=0)
+    place = np.array([[-0.12, 0.05, 0.06], [0.12, 0.05, 0.06]])[None, :, None]
+    return shape + place + track * [1.0, 0.0, 0.0] + rng.normal(0, 0.002, (frames, 2, 21, 3))
+
+
 def test_whole_hand_swaps_are_swapped_back_and_counted(calibration):
     frames = 60
-    joints = random_joints(frames, seed=4)
+    joints = playing_hands(frames, seed=4)
     xy, score = detections(calibration, joints, noise_px=0.5, seed=4)
     rng = np.random.default_rng(4)
     # Every frame one or two cameras swap their labels; in some frames the other hand is
@@ -161,7 +173,8 @@ def test_whole_hand_swaps_are_swapped_back_and_counted(calibration):
     assert np.linalg.norm(result.xyz - joints, axis=-1).max() < 3e-3
     assert result.detection_hands is not None
     for camera, frame in swaps:
-        assert result.detection_hands[camera, frame].tolist() == [1, 0], (camera, frame)
+        expected = [1, 0] if (camera, frame) not in alone else [1, 1]  # the absent one its own
+        assert result.detection_hands[camera, frame].tolist() == expected, (camera, frame)
         present = np.isfinite(xy[camera, frame, :, :, 0])
         assert result.inliers[camera, frame][present].all()  # used, not thrown away
     unswapped = np.ones((CAMERAS, frames), dtype=bool)
@@ -171,7 +184,7 @@ def test_whole_hand_swaps_are_swapped_back_and_counted(calibration):
 
 
 def test_one_hand_found_twice_is_set_aside(calibration):
-    joints = random_joints(10, seed=5)
+    joints = playing_hands(10, seed=5)
     xy, score = detections(calibration, joints, noise_px=0.5, seed=5)
     xy[2, 3, 1] = xy[2, 3, 0] + 0.7  # camera 2 labels a second copy of the left hand "right"
     result = triangulate(xy, score, calibration, threshold_px=4.0)
@@ -182,7 +195,7 @@ def test_one_hand_found_twice_is_set_aside(calibration):
 
 
 def test_overrides_keep_a_camera_frames_labels(calibration):
-    joints = random_joints(4, seed=6)
+    joints = playing_hands(4, seed=6)
     xy, score = detections(calibration, joints, noise_px=0.5, seed=6)
     xy, score = swapped_hands(xy, score, [(1, 2)])
     overrides = DetectionOverrides.none(CAMERAS, 4)
@@ -584,7 +597,10 @@ def test_keypoints3d_reads_back_with_its_thresholds(small_synthetic_session, tmp
     np.testing.assert_array_equal(back.inliers, result.inliers)
     np.testing.assert_allclose(back.xyz, result.xyz, equal_nan=True)
     np.testing.assert_allclose(back.threshold_px, result.threshold_px)
-    assert back.detection_hands is None
+    if result.detection_hands is None:
+        assert back.detection_hands is None
+    else:
+        np.testing.assert_array_equal(back.detection_hands, result.detection_hands)
 
     source = np.tile(np.array([0, 1], np.int8), (*result.inliers.shape[:2], 1))
     source[0, 3] = (1, 0)
