@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 from pipeline.core.errors import InputError  # noqa: E402
 from pipeline.core.skeleton import HANDS, JOINT_NAMES, JOINTS  # noqa: E402
-from pipeline.data.calibration import load_calibration  # noqa: E402
+from pipeline.data.calibration import Calibration, load_calibration  # noqa: E402
 from pipeline.data.detector_profile import (  # noqa: E402
     EVENTS,
     REFERENCE_WIDTH_PX,
@@ -133,7 +133,7 @@ class Material:
 
     name: str
     cameras: tuple[str, ...]
-    calibration: object
+    calibration: Calibration
     joints: np.ndarray  # (F, 2, 21, 3) common timeline
     offsets: dict[str, float]
     xy: dict[str, np.ndarray]  # (F_c, 2, 21, 2)
