@@ -9,7 +9,8 @@ the wrong hand. So the hands are first found as wholes, frame by frame:
 1. **Hand centres.** Each detection's centre is the median of its palm landmarks (the wrist and
    the five finger bases), robust to a few bad joints.
 2. **Two hands in space.** Every pair of detections from two cameras gives a candidate centre
-   (two-view linear triangulation), kept where a hand can be (:data:`PLAYING_SPACE_M`); a
+   (two-view linear triangulation), kept where a hand can be (:data:`PLAYING_SPACE_M`) and
+   where the pair's palm is a hand's size (:data:`PALM_LENGTH_M`, :data:`PALM_WIDTH_M`); a
    candidate is scored by the cameras that have a detection within
    :data:`CENTRE_GATE_PX_AT_1920` of its projection. Two cameras whose epipolar lines run
    along the keys (:data:`MIN_EPIPOLAR_ANGLE_DEG`) agree as well on the left hand in one and
@@ -53,6 +54,15 @@ MIN_PALM_LANDMARKS = 3
 #: A vote margin (summed scores of the labels for minus against) at least this settles which
 #: hand is left without the track.
 CLEAR_VOTE = 1.5
+#: The landmarks whose distances give a candidate's palm size: the wrist, the index, middle and
+#: little fingers' knuckles.
+_PALM_SIZE_JOINTS = (0, 5, 9, 17)
+#: A candidate hand's palm, wrist to middle knuckle and index to little knuckle (metres): a hand
+#: scaled 0.8-1.25 about MediaPipe's landmarks of an average adult's (9.5 and 7.5 cm), with room
+#: for their error. Two detections of different hands, or a stray one, seldom make a palm of
+#: this size.
+PALM_LENGTH_M = (0.06, 0.13)
+PALM_WIDTH_M = (0.04, 0.11)
 #: A detection matched to no hand that lies within this many gates of the found hand its label
 #: names is that hand, only noisier (a few joints off move its centre); beyond, it is not.
 OWN_HAND_GATES = 3.0
@@ -120,15 +130,19 @@ def settle_hand_identities(
     aside = twins[..., None] & weaker  # (C, F, 2): the weaker of a hand found twice
     centres = _detection_centres(xy, score)  # (C, F, 2, 2)
     centres[aside] = np.nan
-    points = np.full((frames, HANDS, 3), np.nan)
-    matched = np.full((cameras, frames, HANDS), -1, dtype=np.int64)
-    gaps = np.full((cameras, frames, HANDS, HANDS), np.nan)
-    margin = np.zeros(frames)
-    for start in range(0, frames, _BLOCK_FRAMES):
-        block = slice(start, min(start + _BLOCK_FRAMES, frames))
-        found = _found_hands(centres[:, block], calibration, gates)
+    points, agree = _labelled_hands(centres, calibration, gates)
+    easy = agree & ~aside.any(axis=(0, 2))
+    matched = np.where(np.isfinite(centres).all(axis=-1), np.arange(HANDS), -1)  # (C, F, 2)
+    gaps = np.where(np.eye(HANDS, dtype=bool), 0.0, np.nan)  # each near its own, apart
+    gaps = np.broadcast_to(gaps, (cameras, frames, HANDS, HANDS)).copy()
+    gaps[np.broadcast_to(~np.isfinite(points).all(axis=-1)[None, :, None, :], gaps.shape)] = np.nan
+    hard = np.flatnonzero(~easy)
+    for start in range(0, hard.size, _BLOCK_FRAMES):
+        block = hard[start : start + _BLOCK_FRAMES]
+        palms = np.asarray(xy, dtype=np.float64)[:, block][..., list(_PALM_SIZE_JOINTS), :]
+        found = _found_hands(centres[:, block], palms, calibration, gates)
         points[block], matched[:, block], gaps[:, block] = found
-        margin[block] = _label_vote(matched[:, block], score[:, block])
+    margin = _label_vote(matched, score)
     left_first = _left_first(margin, points)
     detected = np.asarray(score).max(axis=-1) > 0  # (C, F, 2)
     hands = np.where(left_first[:, None, None], points, points[:, ::-1])
@@ -143,10 +157,88 @@ def settle_hand_identities(
 _BLOCK_FRAMES = 8192
 
 
-def _found_hands(centres, calibration: Calibration, gates):
+def _labelled_hands(centres, calibration: Calibration, gates):
+    """The hands as the detector labelled them: ``(F, 2, 3)`` each label's centre triangulated
+    from every camera's detection of that label, and ``(F,)`` whether the labels need no
+    second look: every labelled hand seen reprojects within the gate in all its views (at least
+    two, not only a pair whose epipolar lines run along the keys) and the two lie apart."""
+    normalized = np.stack(
+        [camera.undistort_points(centres[c]) for c, camera in enumerate(calibration)]
+    )  # (C, F, 2, 2)
+    seen = np.isfinite(normalized).all(axis=-1)  # (C, F, 2)
+    points = _multi_view_points(normalized, seen, calibration)  # (F, 2, 3)
+    projected = np.stack([camera.project(points) for camera in calibration])  # (C, F, 2, 2)
+    with np.errstate(invalid="ignore"):
+        error = np.linalg.norm(projected - centres, axis=-1) / gates[:, None, None]
+        fits = np.where(seen, error < 1.0, True).all(axis=0)  # (F, 2)
+        apart = np.linalg.norm(points[:, 0] - points[:, 1], axis=-1) >= MIN_HAND_GAP_M
+    views = seen.sum(axis=0)  # (F, 2)
+    ambiguous = _only_ambiguous_pairs(seen, calibration)
+    settled = (views == 0) | ((views >= 2) & fits & ~ambiguous)
+    points[views < 2] = np.nan
+    return points, settled.all(axis=1) & (apart | (views < 2).any(axis=1))
+
+
+def _multi_view_points(normalized, seen, calibration: Calibration) -> NDArray[np.float64]:
+    """``(F, 2, 3)`` least-squares points of each hand's views ``normalized`` (C, F, 2, 2)."""
+    normal = np.zeros(normalized.shape[1:3] + (3, 3))
+    right = np.zeros(normalized.shape[1:3] + (3,))
+    for c, camera in enumerate(calibration):
+        rotation, translation = camera.rotation_matrix, camera.tvec
+        weight = seen[c][..., None]
+        point = np.where(seen[c][..., None], normalized[c], 0.0)
+        for axis in range(2):
+            a = point[..., axis : axis + 1] * rotation[2] - rotation[axis]  # (F, 2, 3)
+            b = point[..., axis] * translation[2] - translation[axis]
+            a = a * weight
+            normal += a[..., :, None] * a[..., None, :]
+            right -= a * (b[..., None] * weight)
+    return _solve3(normal, right)
+
+
+def _only_ambiguous_pairs(seen, calibration: Calibration) -> NDArray[np.bool_]:
+    """``(F, 2)`` whether a hand's views are two cameras whose epipolar lines run along the
+    keys (and no others)."""
+    views = seen.sum(axis=0)
+    result = np.zeros(views.shape, dtype=bool)
+    angles = epipolar_angles_deg(calibration)
+    pairs = itertools.combinations(range(len(calibration)), 2)
+    for (a, b), angle in zip(pairs, angles, strict=True):
+        if angle < MIN_EPIPOLAR_ANGLE_DEG:
+            result |= (views == 2) & seen[a] & seen[b]
+    return result
+
+
+def _solve3(normal, right) -> NDArray[np.float64]:
+    """Solutions of the 3x3 systems ``normal @ x = right`` (..., 3, 3) and (..., 3) by the
+    adjugate; NaN where a system is singular (relative determinant under 1e-9)."""
+    m = normal
+    c00 = m[..., 1, 1] * m[..., 2, 2] - m[..., 1, 2] * m[..., 2, 1]
+    c01 = m[..., 0, 2] * m[..., 2, 1] - m[..., 0, 1] * m[..., 2, 2]
+    c02 = m[..., 0, 1] * m[..., 1, 2] - m[..., 0, 2] * m[..., 1, 1]
+    c11 = m[..., 0, 0] * m[..., 2, 2] - m[..., 0, 2] * m[..., 2, 0]
+    c12 = m[..., 0, 2] * m[..., 1, 0] - m[..., 0, 0] * m[..., 1, 2]
+    c22 = m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]
+    det = m[..., 0, 0] * c00 + m[..., 1, 0] * c01 + m[..., 2, 0] * c02
+    size = np.trace(m, axis1=-2, axis2=-1) ** 3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inverse = np.where(np.abs(det) > 1e-9 * size, 1.0 / det, np.nan)
+    r0, r1, r2 = right[..., 0], right[..., 1], right[..., 2]
+    # normal is symmetric: the adjugate's rows are its cofactors' columns.
+    return np.stack(
+        [
+            (c00 * r0 + c01 * r1 + c02 * r2) * inverse,
+            (c01 * r0 + c11 * r1 + c12 * r2) * inverse,
+            (c02 * r0 + c12 * r1 + c22 * r2) * inverse,
+        ],
+        axis=-1,
+    )
+
+
+def _found_hands(centres, palms, calibration: Calibration, gates):
     """For a block of frames: the two hands' centres ``(F, 2, 3)``, the found hand each
     detection is matched to ``(C, F, 2)`` (-1: none) and its distances to them (C, F, 2, 2)."""
-    candidates = _candidate_centres(centres, calibration)  # (F, P, 3)
+    candidates = _candidate_centres(centres, palms, calibration)  # (F, P, 3)
     distances = _distances(candidates, centres, calibration)  # (F, P, C, 2)
     ambiguous = epipolar_angles_deg(calibration) < MIN_EPIPOLAR_ANGLE_DEG
     least = np.repeat(np.where(ambiguous, 3, 2), HANDS * HANDS)  # (P,) cameras a candidate needs
@@ -191,13 +283,17 @@ def epipolar_angles_deg(calibration: Calibration) -> NDArray[np.float64]:
     return np.array(angles)
 
 
-def _candidate_centres(centres, calibration: Calibration) -> NDArray[np.float64]:
+def _candidate_centres(centres, palms, calibration: Calibration) -> NDArray[np.float64]:
     """``(F, P, 3)`` a centre from every pair of detections in two cameras (P = 4 per camera
-    pair: both detections of each); NaN where either is missing or the pair is degenerate."""
+    pair: both detections of each); NaN where either is missing, the pair is degenerate, the
+    point lies outside :data:`PLAYING_SPACE_M` or the pair's palm (``palms`` (C, F, 2, 4, 2)
+    pixels of :data:`_PALM_SIZE_JOINTS`) is not a hand's size (:data:`PALM_LENGTH_M`,
+    :data:`PALM_WIDTH_M`)."""
     cameras, frames = centres.shape[:2]
+    points = np.concatenate([centres[..., None, :], palms], axis=-2)  # (C, F, 2, 5, 2)
     normalized = np.stack(
-        [camera.undistort_points(centres[c]) for c, camera in enumerate(calibration)]
-    )  # (C, F, 2, 2)
+        [camera.undistort_points(points[c]) for c, camera in enumerate(calibration)]
+    )
     rotations = np.stack([camera.rotation_matrix for camera in calibration])
     translations = np.stack([camera.tvec for camera in calibration])
     rows = []
@@ -211,32 +307,33 @@ def _candidate_centres(centres, calibration: Calibration) -> NDArray[np.float64]
             )
     if not rows:
         return np.full((frames, 0, 3), np.nan)
-    candidates = np.stack(rows, axis=1)
+    solved = np.stack(rows, axis=1)  # (F, P, 5, 3): the centre, then the palm's joints
+    candidates = solved[:, :, 0]
     low, high = np.array(PLAYING_SPACE_M).T
     with np.errstate(invalid="ignore"):
         inside = np.all((candidates >= low) & (candidates <= high), axis=-1)
-    candidates[~inside] = np.nan
+        wrist, index, middle, little = (solved[:, :, 1 + k] for k in range(4))
+        length = np.linalg.norm(middle - wrist, axis=-1)
+        width = np.linalg.norm(index - little, axis=-1)
+        # A palm with a joint missing is not judged on its size.
+        sized = ~(length < PALM_LENGTH_M[0]) & ~(length > PALM_LENGTH_M[1])
+        sized &= ~(width < PALM_WIDTH_M[0]) & ~(width > PALM_WIDTH_M[1])
+    candidates[~(inside & sized)] = np.nan
     return candidates
 
 
 def _two_view_point(view_a, view_b) -> NDArray[np.float64]:
-    """``(F, 3)`` least-squares point of two views' normalized points ``(F, 2)``."""
-    normal = np.zeros((len(view_a[0]), 3, 3))
-    right = np.zeros((len(view_a[0]), 3))
+    """``(..., 3)`` least-squares points of two views' normalized points ``(..., 2)``."""
+    shape = view_a[0].shape[:-1]
+    normal = np.zeros((*shape, 3, 3))
+    right = np.zeros((*shape, 3))
     for point, rotation, translation in (view_a, view_b):
         for axis in range(2):
-            a = point[:, axis : axis + 1] * rotation[2] - rotation[axis]  # (F, 3)
-            b = point[:, axis] * translation[2] - translation[axis]  # (F,)
-            normal += a[:, :, None] * a[:, None, :]
-            right -= a * b[:, None]
-    with np.errstate(invalid="ignore"):
-        det = np.linalg.det(normal)
-        scale = np.trace(normal, axis1=1, axis2=2) ** 3
-        usable = np.isfinite(det) & (np.abs(det) > 1e-9 * scale)
-    solution = np.full((len(normal), 3), np.nan)
-    if usable.any():
-        solution[usable] = np.linalg.solve(normal[usable], right[usable][..., None])[..., 0]
-    return solution
+            a = point[..., axis : axis + 1] * rotation[2] - rotation[axis]  # (..., 3)
+            b = point[..., axis] * translation[2] - translation[axis]  # (...,)
+            normal += a[..., :, None] * a[..., None, :]
+            right -= a * b[..., None]
+    return _solve3(normal, right)
 
 
 def _distances(candidates, centres, calibration: Calibration) -> NDArray[np.float64]:
