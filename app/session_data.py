@@ -41,6 +41,7 @@ from pipeline.reconstruction.triangulation import (
     TimelineDetections,
     TriangulationResult,
     common_timeline_detections,
+    held_keys_of,
     read_keypoints3d,
     rejection_figures,
     retriangulate_frames,
@@ -391,6 +392,7 @@ class SessionData(QObject):
                 list(chosen),
                 DetectionOverrides(force_in, force_out),
                 profile=self._detector_profile(),
+                held=held_keys_of(self.document.capture, frame_count),
             )
             self._relist_detections(result, frames, (force_in, force_out))
             self.triangulation_edited = True

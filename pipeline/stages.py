@@ -439,12 +439,16 @@ def _run_register(context: StageContext, progress: Progress) -> StageReport:
 
 def triangulate_inputs(capture: Capture) -> dict[str, str]:
     session = capture.session
-    return {
+    inputs = {
         **_detection_inputs(capture),
         "overrides": value_fingerprint(session.extra.get("overrides")),
         "piano_frame": value_fingerprint([session.units, session.piano_pose]),
         "detector_profile": _detector_profile_input(session),
     }
+    if inputs["detector_profile"] != "none":  # the pressing fingertips come from the MIDI
+        inputs["midi"] = file_fingerprint(session.midi_path)
+        inputs["midi_offset"] = value_fingerprint(session.sync.midi_offset_s)
+    return inputs
 
 
 def _detector_profile_input(session) -> str:

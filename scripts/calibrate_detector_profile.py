@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pipeline.core.errors import InputError  # noqa: E402
-from pipeline.core.skeleton import HANDS, JOINT_NAMES, JOINTS  # noqa: E402
+from pipeline.core.skeleton import FINGERTIPS, HANDS, JOINT_NAMES, JOINTS  # noqa: E402
 from pipeline.data.calibration import Calibration, load_calibration  # noqa: E402
 from pipeline.data.detector_profile import (  # noqa: E402
     EVENTS,
@@ -79,6 +79,7 @@ class Pooled:
     """Everything measured, pooled over the sessions' cameras."""
 
     offsets: list[np.ndarray] = field(default_factory=list)  # (F, 2, 21, 3) local, metres
+    pressing: list[np.ndarray] = field(default_factory=list)  # (F, 2, 5) fingertips pressing
     radial: list[np.ndarray] = field(default_factory=list)  # (N, 21) px at 1920
     radial_bin: list[np.ndarray] = field(default_factory=list)  # (N,)
     lag: list[np.ndarray] = field(default_factory=list)  # (M, 2) standardized pairs
@@ -112,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         for folder in args.sessions:
             measure_2d_and_events(Path(folder), offset, edges, pooled)
         profile = build_profile(args.detector, edges, offset, pooled)
+        profile = replace(profile, pressing_offset_m=robust_pressing_offsets(pooled, offset))
         profile = match_correlation_times(profile, [Path(f) for f in args.sessions], pooled)
         write_profile(args.out, profile)
         if args.markdown:
@@ -194,6 +196,7 @@ def measure_offsets(folder: Path, pooled: Pooled) -> None:
     frames_r = joint_frames(m.joints)
     local = np.einsum("fhjba,fhjb->fhja", frames_r, result.xyz - m.joints)
     pooled.offsets.append(local)
+    pooled.pressing.append(m.joints[:, :, list(FINGERTIPS), 2] < PRESSING_TIP_Z_M)
 
 
 def on_common_timeline(xy, score, offset: float, frames: int):
@@ -209,6 +212,30 @@ def on_common_timeline(xy, score, offset: float, frames: int):
     s[~valid] = 0.0
     s[np.isnan(sampled[..., 0])] = 0.0
     return sampled, s
+
+
+#: A true fingertip this far below the white keys' tops (metres) is pressing a key.
+PRESSING_TIP_Z_M = -0.002
+
+
+#: A finger needs this many pressing samples for its own pressing offset.
+MIN_PRESSING_SAMPLES = 30
+
+
+def robust_pressing_offsets(pooled: Pooled, offset: np.ndarray) -> np.ndarray:
+    """``(2, 5, 3)`` the fingertips' median local offset while they press a key, both hands
+    pooled (their frames are mirrored, so a component means the same in both); a finger with
+    too few samples keeps its all-frame ``offset`` (2, 21, 3)."""
+    local = np.concatenate(pooled.offsets)[:, :, list(FINGERTIPS)]  # (N, 2, 5, 3)
+    pressing = np.concatenate(pooled.pressing)
+    local[np.linalg.norm(local, axis=-1) > 0.06] = np.nan
+    local[~pressing] = np.nan
+    both = local.reshape(-1, len(FINGERTIPS), 3)  # (2N, 5, 3)
+    count = np.isfinite(both).all(axis=-1).sum(axis=0)  # (5,)
+    result = np.array(offset[:, list(FINGERTIPS)], dtype=np.float64)
+    for finger in np.flatnonzero(count >= MIN_PRESSING_SAMPLES):
+        result[:, finger] = np.nanmedian(both[:, finger], axis=0)
+    return result
 
 
 def robust_offsets(pooled: Pooled) -> np.ndarray:

@@ -30,6 +30,9 @@ of view-angle bins, pixel figures are at :data:`REFERENCE_WIDTH_PX` image width:
     score_levels           (Q,) cumulative probabilities, 0 to 1
     score_quantiles        {"correct": (Q,), "wrong": (Q,)} hand scores at those levels
     measured_on            free-form provenance (sessions, commit, counts)
+    pressing_offset_m      optional (2, 5, 3) metres: the fingertips' offsets while they press
+                           a key (the tip then hides in the key's gap and the detector puts it
+                           higher, back along the finger); absent: ``offset_m``'s
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ from numpy.typing import NDArray
 from pipeline.core import json_limits
 from pipeline.core.atomic import atomic_write_text
 from pipeline.core.errors import InputError
-from pipeline.core.skeleton import HANDS, JOINTS, PARENTS, SIDES
+from pipeline.core.skeleton import FINGERTIPS, HANDS, JOINTS, PARENTS, SIDES
 
 FORMAT = "furelise-detector-profile"
 VERSION = 1
@@ -217,6 +220,9 @@ class DetectorProfile:
         hands (``"correct"``) and swapped or doubled ones (``"wrong"``).
     measured_on
         Where the figures come from: sessions, commit, counts.
+    pressing_offset_m
+        ``(2, 5, 3)`` metres, the fingertips' landmark offsets while they press a key, in their
+        frames; ``None``: not measured.
     """
 
     detector: str
@@ -232,6 +238,15 @@ class DetectorProfile:
     score_levels: NDArray[np.float64]
     score_quantiles: dict[str, NDArray[np.float64]]
     measured_on: dict[str, Any] = field(default_factory=dict)
+    pressing_offset_m: NDArray[np.float64] | None = None
+
+    @property
+    def pressing_offsets(self) -> NDArray[np.float64]:
+        """``(2, 5, 3)`` the fingertips' offsets while pressing (``offset_m``'s where not
+        measured)."""
+        if self.pressing_offset_m is not None:
+            return self.pressing_offset_m
+        return self.offset_m[:, list(FINGERTIPS)]
 
     @property
     def bins(self) -> int:
@@ -268,6 +283,7 @@ def _problems(p: DetectorProfile) -> list[str]:
         "tail_share": (p.tail_share, (b, JOINTS)),
         "tail_scale": (p.tail_scale, (b, JOINTS)),
         "hand_shift_px": (p.hand_shift_px, (b,)),
+        "pressing_offset_m": (p.pressing_offsets, (HANDS, len(FINGERTIPS), 3)),
     }
     problems = [
         f"{name} has shape {value.shape}, expected {shape}"
@@ -280,6 +296,7 @@ def _problems(p: DetectorProfile) -> list[str]:
         (b >= 1 and edges[0] == 0.0 and abs(edges[-1] - math.pi) < 1e-6, "bin edges 0 .. pi"),
         (bool(np.all(np.diff(edges) > 0)), "increasing view_angle_edges_rad"),
         (bool(np.all(np.abs(p.offset_m) < 0.1)), "offsets under 0.1 m"),
+        (bool(np.all(np.abs(p.pressing_offsets) < 0.1)), "pressing offsets under 0.1 m"),
         (bool(np.all(p.sigma_px > 0)), "positive sigma_px"),
         (bool(np.all((p.tail_share >= 0) & (p.tail_share <= 1))), "tail_share in [0, 1]"),
         (bool(np.all(p.tail_scale >= 1)), "tail_scale of at least 1"),
@@ -380,6 +397,11 @@ def _from_dict(data: dict[str, Any]) -> DetectorProfile:
             for name in ("correct", "wrong")
         },
         measured_on=measured_on if isinstance(measured_on, dict) else {},
+        pressing_offset_m=(
+            _array(data["pressing_offset_m"], "pressing_offset_m")
+            if "pressing_offset_m" in data
+            else None
+        ),
     )
 
 
@@ -420,4 +442,9 @@ def _to_dict(p: DetectorProfile) -> dict[str, Any]:
         "score_levels": rounded(p.score_levels, 4),
         "score_quantiles": {name: rounded(v, 4) for name, v in p.score_quantiles.items()},
         "measured_on": p.measured_on,
+        **(
+            {}
+            if p.pressing_offset_m is None
+            else {"pressing_offset_m": rounded(p.pressing_offset_m, 6)}
+        ),
     }

@@ -190,18 +190,21 @@ class TriangulationResult:
         """``(F, 2, 21, 3)`` the points the detections reproject against: the landmarks."""
         return self.xyz if self.landmarks is None else self.landmarks
 
-    def with_joints_of(self, profile: DetectorProfile | None) -> TriangulationResult:
+    def with_joints_of(
+        self, profile: DetectorProfile | None, held: NDArray[np.bool_] | None = None
+    ) -> TriangulationResult:
         """This result with ``xyz`` moved from the detector's landmarks to the hand model's
-        joints as ``profile`` places them (:mod:`pipeline.reconstruction.landmarks`)."""
+        joints as ``profile`` places them (:mod:`pipeline.reconstruction.landmarks`); the
+        fingertips pressing the keys ``held`` (F, 88) by the MIDI take the pressing offsets."""
         if profile is None:
             return self
-        from pipeline.reconstruction.landmarks import landmarks_to_joints
+        from pipeline.reconstruction.landmarks import landmarks_to_joints, pressing_fingertips
 
         points = self.seen_points
+        pressing = None if held is None else pressing_fingertips(points, held)
         summary = self.summary | {"detector_profile": profile.detector}
-        return replace(
-            self, xyz=landmarks_to_joints(points, profile), landmarks=points, summary=summary
-        )
+        joints = landmarks_to_joints(points, profile, pressing)
+        return replace(self, xyz=joints, landmarks=points, summary=summary)
 
     def summary_lines(self) -> list[str]:
         """What the stage did, for a terminal: the shares triangulated and kept, the warnings."""
@@ -434,6 +437,7 @@ def retriangulate_frames(
     *,
     min_views: int = 2,
     profile: DetectorProfile | None = None,
+    held: NDArray[np.bool_] | None = None,
 ) -> TriangulationResult:
     """``result`` with the common ``frames`` triangulated again, as after new overrides.
 
@@ -441,7 +445,7 @@ def retriangulate_frames(
     triangulated on their own: the clean-up passes that look at neighbouring frames see only
     these. Running the whole stage again gives the same answer up to those passes. ``profile``
     (the session's detector profile) moves the new frames' landmarks to joints as the stage
-    did.
+    did, with ``held`` (F, 88) the keys the MIDI holds on the whole timeline.
     """
     frames = np.unique(np.asarray(frames, dtype=np.int64))
     if frames.size == 0:
@@ -454,7 +458,7 @@ def retriangulate_frames(
         min_views=min_views,
         overrides=DetectionOverrides(overrides.force_in[:, frames], overrides.force_out[:, frames]),
         uncertainty_px=detections.uncertainty_px[:, frames],
-    ).with_joints_of(profile)
+    ).with_joints_of(profile, None if held is None else held[frames])
     xyz, inliers, error = (np.array(a) for a in (result.xyz, result.inliers, result.reproj_error))
     xyz[frames], inliers[:, frames], error[:, frames] = part.xyz, part.inliers, part.reproj_error
     landmarks = None
@@ -543,7 +547,15 @@ def run_triangulation(
         progress=Progress(lambda fraction, message: progress(0.1 + 0.9 * fraction, message)),
         warnings=warnings,
     )
-    return result.with_joints_of(profile)
+    return result.with_joints_of(profile, held_keys_of(capture, frame_count))
+
+
+def held_keys_of(capture: Capture, frames: int) -> NDArray[np.bool_]:
+    """``(frames, 88)`` the keys the session's MIDI holds at each common frame."""
+    from pipeline.reconstruction.evaluation import held_keys
+
+    session = capture.session
+    return held_keys(capture.performance.notes, session.sync.midi_offset_s, session.fps, frames)
 
 
 def write_keypoints3d(session_root: str | os.PathLike[str], result: TriangulationResult) -> Path:

@@ -171,3 +171,13 @@ def test_the_builtin_profile_reads():
     profile = builtin_profile()
     assert profile.detector == "mediapipe_hands"
     assert profile.bins >= 2
+
+
+def test_pressing_offsets_round_trip_and_default_to_the_tips(tmp_path):
+    from dataclasses import replace
+
+    profile = a_profile()
+    np.testing.assert_array_equal(profile.pressing_offsets, profile.offset_m[:, [4, 8, 12, 16, 20]])
+    pressing = np.full((2, 5, 3), 0.01)
+    write_profile(tmp_path / "p.json", replace(profile, pressing_offset_m=pressing))
+    np.testing.assert_allclose(read_profile(tmp_path / "p.json").pressing_offsets, pressing)

@@ -14,8 +14,9 @@ from pipeline.data.capture import load_capture
 from pipeline.data.detector_profile import BUILTIN_PROFILE
 from pipeline.data.keypoints2d import load_keypoints2d
 from pipeline.data.session import load_session, save_session
-from pipeline.reconstruction.landmarks import landmarks_to_joints
+from pipeline.reconstruction.landmarks import landmarks_to_joints, pressing_fingertips
 from pipeline.reconstruction.triangulation import (
+    held_keys_of,
     read_keypoints3d,
     run_triangulation,
     write_keypoints3d,
@@ -88,7 +89,10 @@ def test_the_profile_moves_the_triangulated_landmarks_to_joints(session_copy):
     moved = run_triangulation(capture, keypoints)
     np.testing.assert_array_equal(moved.landmarks, plain.xyz)
     profile = detector_sources.session_profile(capture.session)
-    np.testing.assert_allclose(moved.xyz, landmarks_to_joints(plain.xyz, profile), atol=1e-6)
+    pressing = pressing_fingertips(plain.xyz, held_keys_of(capture, len(plain.xyz)))
+    assert pressing.any()  # the fingertips on held keys take the pressing offsets
+    expected = landmarks_to_joints(plain.xyz, profile, pressing)
+    np.testing.assert_allclose(moved.xyz, expected, atol=1e-6)
     assert np.nanmedian(np.linalg.norm(moved.xyz - plain.xyz, axis=-1)) > 1e-3
     np.testing.assert_array_equal(moved.reproj_error, plain.reproj_error)
     assert moved.summary["detector_profile"] == profile.detector

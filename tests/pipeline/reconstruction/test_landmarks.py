@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from pipeline.data.detector_profile import joint_frames
 from pipeline.reconstruction.landmarks import landmarks_to_joints
 from tests.pipeline.data.test_detector_profile import a_profile, both_hands
 
@@ -46,3 +47,31 @@ def test_a_joint_without_its_own_frame_moves_in_the_palms():
     others = np.ones(21, bool)
     others[[7, 8]] = False
     assert np.linalg.norm(back[:, 1, others] - joints[:, 1, others], axis=-1).max() < 0.5e-3
+
+
+def test_pressing_fingertips_take_the_pressing_offsets():
+    from pipeline.core.piano import key_target_point
+    from pipeline.reconstruction.landmarks import pressing_fingertips
+
+    profile = replace(a_profile(), pressing_offset_m=np.full((2, 5, 3), [-0.02, 0.0, 0.01]))
+    joints = hands_in_motion(2, seed=3)
+    key = 40
+    joints[:, 1, 8, :2] = key_target_point(key)[:2]  # the right index fingertip on the key
+    held = np.zeros((2, 88), dtype=bool)
+    held[0, key] = True  # held in the first frame only
+    pressing = pressing_fingertips(joints, held)
+    assert pressing[0, 1, 1] and pressing.sum() == 1
+    landmarks = profile.landmarks(joints)
+    frames = joint_frames(joints)
+    landmarks[0, 1, 8] = joints[0, 1, 8] + frames[0, 1, 8] @ profile.pressing_offset_m[1, 1]
+    back = landmarks_to_joints(landmarks, profile, pressing)
+    np.testing.assert_allclose(back, joints, atol=0.5e-3)
+
+
+def test_a_held_key_out_of_every_fingertips_reach_presses_none():
+    from pipeline.reconstruction.landmarks import PRESS_REACH_M, pressing_fingertips
+
+    joints = hands_in_motion(1, seed=4)
+    joints[..., 1] += 0.2 + PRESS_REACH_M  # behind the keys, out of reach of every target
+    held = np.ones((1, 88), dtype=bool)
+    assert not pressing_fingertips(joints, held).any()
