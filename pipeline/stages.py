@@ -543,6 +543,23 @@ def _run_fit(context: StageContext, progress: Progress) -> StageReport:
 IK_PARAMETERS = {"max_move_m": 0.01, "smooth_lambda": 0.0005, "iterations": 100, "passes": 2}
 
 
+def ik_parameters(capture: Capture) -> dict[str, Any]:
+    """The IK stage's settings: :data:`IK_PARAMETERS`, with the fingertips' move limit raised
+    to the detector profile's ``pressing_reach_m`` where the session has one (a detector that
+    misplaces pressing fingertips by centimetres leaves the MIDI that much to correct; the
+    paper's 1 cm is for keypoints that do not)."""
+    from pipeline.data.detector_sources import session_profile
+
+    parameters = dict(IK_PARAMETERS)
+    try:
+        profile = session_profile(capture.session)
+    except InputError:
+        profile = None  # the triangulate stage says why
+    if profile is not None and profile.pressing_reach_m is not None:
+        parameters["max_move_m"] = round(max(parameters["max_move_m"], profile.pressing_reach_m), 4)
+    return parameters
+
+
 def ik_inputs(capture: Capture) -> dict[str, str]:
     session = capture.session
     return {
@@ -571,7 +588,7 @@ def _run_ik(context: StageContext, progress: Progress) -> StageReport:
                 f"{session.sync.midi_offset_s:+.3f} s): IK skipped",
             ),
         )
-    result = run_ik(fit, notes, session.fps, progress=progress, **IK_PARAMETERS)
+    result = run_ik(fit, notes, session.fps, progress=progress, **ik_parameters(context.capture))
     write_ik(context.root, result)
     return StageReport(Outcome.RAN, tuple(result.summary_lines()))
 
@@ -645,7 +662,7 @@ STAGES.register(
         IK_FILE,
         ik_inputs,
         _run_ik,
-        lambda _capture: dict(IK_PARAMETERS),
+        ik_parameters,
         needs="fit",
         menu="Refine with MIDI (IK)",
         motion_key="joints",

@@ -113,7 +113,9 @@ def main(argv: list[str] | None = None) -> int:
         for folder in args.sessions:
             measure_2d_and_events(Path(folder), offset, edges, pooled)
         profile = build_profile(args.detector, edges, offset, pooled)
-        profile = replace(profile, pressing_offset_m=robust_pressing_offsets(pooled, offset))
+        pressing = robust_pressing_offsets(pooled, offset)
+        reach = pressing_reach(pooled, pressing)
+        profile = replace(profile, pressing_offset_m=pressing, pressing_reach_m=reach)
         profile = match_correlation_times(profile, [Path(f) for f in args.sessions], pooled)
         write_profile(args.out, profile)
         if args.markdown:
@@ -236,6 +238,15 @@ def robust_pressing_offsets(pooled: Pooled, offset: np.ndarray) -> np.ndarray:
     for finger in np.flatnonzero(count >= MIN_PRESSING_SAMPLES):
         result[:, finger] = np.nanmedian(both[:, finger], axis=0)
     return result
+
+
+def pressing_reach(pooled: Pooled, pressing_offset: np.ndarray) -> float:
+    """The 90th percentile (metres) of a pressing fingertip's distance from where its pressing
+    offset puts it."""
+    local = np.concatenate(pooled.offsets)[:, :, list(FINGERTIPS)]
+    pressing = np.concatenate(pooled.pressing)
+    distance = np.linalg.norm(local - pressing_offset, axis=-1)[pressing]
+    return float(np.percentile(distance[np.isfinite(distance)], 90))
 
 
 def robust_offsets(pooled: Pooled) -> np.ndarray:

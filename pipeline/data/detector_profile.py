@@ -33,6 +33,8 @@ of view-angle bins, pixel figures are at :data:`REFERENCE_WIDTH_PX` image width:
     pressing_offset_m      optional (2, 5, 3) metres: the fingertips' offsets while they press
                            a key (the tip then hides in the key's gap and the detector puts it
                            higher, back along the finger); absent: ``offset_m``'s
+    pressing_reach_m       optional metres: the 90th percentile of a pressing fingertip's
+                           distance from where its pressing offset puts it; absent: unknown
 """
 
 from __future__ import annotations
@@ -223,6 +225,9 @@ class DetectorProfile:
     pressing_offset_m
         ``(2, 5, 3)`` metres, the fingertips' landmark offsets while they press a key, in their
         frames; ``None``: not measured.
+    pressing_reach_m
+        Metres: the 90th percentile of a pressing fingertip's distance from where its pressing
+        offset puts it (the MIDI-based IK may move a fingertip that far); ``None``: unknown.
     """
 
     detector: str
@@ -239,6 +244,7 @@ class DetectorProfile:
     score_quantiles: dict[str, NDArray[np.float64]]
     measured_on: dict[str, Any] = field(default_factory=dict)
     pressing_offset_m: NDArray[np.float64] | None = None
+    pressing_reach_m: float | None = None
 
     @property
     def pressing_offsets(self) -> NDArray[np.float64]:
@@ -297,6 +303,7 @@ def _problems(p: DetectorProfile) -> list[str]:
         (bool(np.all(np.diff(edges) > 0)), "increasing view_angle_edges_rad"),
         (bool(np.all(np.abs(p.offset_m) < 0.1)), "offsets under 0.1 m"),
         (bool(np.all(np.abs(p.pressing_offsets) < 0.1)), "pressing offsets under 0.1 m"),
+        (p.pressing_reach_m is None or 0 < p.pressing_reach_m < 0.2, "pressing reach 0-0.2 m"),
         (bool(np.all(p.sigma_px > 0)), "positive sigma_px"),
         (bool(np.all((p.tail_share >= 0) & (p.tail_share <= 1))), "tail_share in [0, 1]"),
         (bool(np.all(p.tail_scale >= 1)), "tail_scale of at least 1"),
@@ -402,6 +409,11 @@ def _from_dict(data: dict[str, Any]) -> DetectorProfile:
             if "pressing_offset_m" in data
             else None
         ),
+        pressing_reach_m=(
+            _number(data["pressing_reach_m"], "pressing_reach_m")
+            if "pressing_reach_m" in data
+            else None
+        ),
     )
 
 
@@ -446,5 +458,10 @@ def _to_dict(p: DetectorProfile) -> dict[str, Any]:
             {}
             if p.pressing_offset_m is None
             else {"pressing_offset_m": rounded(p.pressing_offset_m, 6)}
+        ),
+        **(
+            {}
+            if p.pressing_reach_m is None
+            else {"pressing_reach_m": round(float(p.pressing_reach_m), 6)}
         ),
     }

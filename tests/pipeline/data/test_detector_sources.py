@@ -99,3 +99,15 @@ def test_the_profile_moves_the_triangulated_landmarks_to_joints(session_copy):
     write_keypoints3d(session_copy, moved)
     back = read_keypoints3d(session_copy, capture.calibration)
     np.testing.assert_array_equal(back.landmarks, moved.landmarks)
+
+
+def test_the_ik_may_move_fingertips_as_far_as_the_detector_misplaces_them(session_copy):
+    from pipeline.stages import IK_PARAMETERS, ik_parameters
+
+    assert ik_parameters(load_capture(session_copy)) == IK_PARAMETERS  # the noise model
+    cameras = load_session(session_copy).cameras
+    detector_sources.record_detectors(session_copy, dict.fromkeys(cameras, "mediapipe_hands"))
+    reach = detector_sources.session_profile(load_session(session_copy)).pressing_reach_m
+    moved = ik_parameters(load_capture(session_copy))
+    assert moved["max_move_m"] == pytest.approx(max(IK_PARAMETERS["max_move_m"], reach), abs=1e-4)
+    assert moved["max_move_m"] > IK_PARAMETERS["max_move_m"]
