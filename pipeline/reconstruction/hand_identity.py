@@ -130,6 +130,10 @@ def settle_hand_identities(
     aside = twins[..., None] & weaker  # (C, F, 2): the weaker of a hand found twice
     centres = _detection_centres(xy, score)  # (C, F, 2, 2)
     centres[aside] = np.nan
+    flicker = _label_flickers(centres, presence, gates)  # (C, F): labels swapped against the track
+    centres[flicker] = centres[flicker][:, ::-1]
+    score = np.where(flicker[..., None, None], np.asarray(score)[:, :, ::-1], score)
+    aside = np.where(flicker[..., None], aside[..., ::-1], aside)
     points, agree = _labelled_hands(centres, calibration, gates)
     easy = agree & ~aside.any(axis=(0, 2))
     matched = np.where(np.isfinite(centres).all(axis=-1), np.arange(HANDS), -1)  # (C, F, 2)
@@ -148,6 +152,8 @@ def settle_hand_identities(
     hands = np.where(left_first[:, None, None], points, points[:, ::-1])
     sides = np.where(left_first[None, :, None, None], gaps, gaps[..., ::-1])  # to left, right
     order = _order(matched, aside, left_first, detected & ~aside, sides)
+    # Back to the detected slots: where a flicker was undone, slot s was detected as 1 - s.
+    order = np.where(flicker[..., None] & (order >= 0), 1 - order, order)
     if frozen is not None:
         order[frozen] = np.arange(HANDS)
     return HandIdentities(order=order.astype(np.int8), centres=hands)
@@ -246,6 +252,69 @@ def _found_hands(centres, palms, calibration: Calibration, gates):
     second, _ = _best_hand(distances, gates, least, taken, candidates, first)
     found = np.stack([first, second], axis=1)  # (F, 2) candidate indices, -1: none
     return (_points_of(candidates, found), *_match(distances, found, gates))
+
+
+def _label_flickers(centres, presence, gates) -> NDArray[np.bool_]:
+    """``(C, F)`` camera-frames whose two labels go against the camera's own 2D tracks.
+
+    In each camera, the detections are linked from frame to frame by the nearer centre (a
+    link crosses where the crossed pairing is clearly the nearer: under half the straight
+    one's distance and a gate shorter); a track is a run of linked detections, broken where the
+    camera loses both hands for more than :data:`_TRACK_GAP_FRAMES`. Each track takes the label
+    its detections vote for (their scores summed); a camera-frame whose detections carry the
+    other labels than their tracks' is a flicker of the detector's handedness (MediaPipe Hands
+    flips it for a few frames at a time). Tracks voting alike decide nothing.
+    """
+    cameras, frames = centres.shape[:2]
+    flicker = np.zeros((cameras, frames), dtype=bool)
+    for c in range(cameras):
+        flicker[c] = _camera_flickers(centres[c], presence[c], gates[c])
+    return flicker
+
+
+def _camera_flickers(centres, presence, gate) -> NDArray[np.bool_]:
+    """:func:`_label_flickers` for one camera: ``centres`` (F, 2, 2), ``presence`` (F, 2).
+
+    A frame links to the one before when both show the same number of hands: two to two by the
+    nearer pairing (crossed where that is under half the straight one's distance and a gate
+    shorter), one to one where it is the same hand (within :data:`OWN_HAND_GATES` gates; crossed
+    where its label changed). Elsewhere the tracks start again.
+    """
+    seen = np.isfinite(centres).all(axis=-1)  # (F, 2)
+    count = seen.sum(axis=1)
+    before = np.roll(centres, 1, axis=0)
+    with np.errstate(invalid="ignore"):
+        straight = np.linalg.norm(centres - before, axis=-1).sum(axis=1)  # (F,) two to two
+        crossed = np.linalg.norm(centres - before[:, ::-1], axis=-1).sum(axis=1)
+        one = np.where(seen[:, :1], centres[:, 0], centres[:, 1])  # the lone centre
+    pairs = (count == 2) & (np.roll(count, 1) == 2)
+    lone = (count == 1) & (np.roll(count, 1) == 1)
+    with np.errstate(invalid="ignore"):
+        same_hand = np.linalg.norm(one - np.roll(one, 1, axis=0), axis=-1) < OWN_HAND_GATES * gate
+    relabelled = np.argmax(seen, axis=1) != np.roll(np.argmax(seen, axis=1), 1)
+    cross = pairs & (crossed < 0.5 * straight) & (straight - crossed > gate)
+    cross |= lone & same_hand & relabelled
+    linked = pairs | (lone & same_hand)
+    linked[0] = False
+    segment = np.cumsum(~linked) - 1
+    crossings = np.cumsum(cross & linked)
+    first = np.flatnonzero(~linked)  # each segment's first frame
+    parity = (crossings - crossings[first][segment]) % 2  # 0 at each segment's start
+    # Track k holds slot k ^ parity; it votes +score for "left" (slot 0), -score for "right".
+    track_of = np.arange(HANDS)[None, :] ^ parity[:, None]  # (F, 2)
+    ballot = np.where(seen, presence, 0.0) * np.array([1.0, -1.0])
+    vote = np.zeros((segment.max() + 1, HANDS))
+    np.add.at(vote, (np.repeat(segment, HANDS), track_of.ravel()), ballot.ravel())
+    # Two tracks must vote for different labels; a lone hand's track for one label, clearly.
+    decided = np.where(
+        np.abs(vote).min(axis=1) > 0, vote[:, 0] * vote[:, 1] < 0, np.abs(vote).max(axis=1) > 0
+    )
+    left_track = np.where(vote[:, 0] != 0, vote[:, 0] > 0, vote[:, 1] < 0)  # track 0 is left
+    slot0_track = track_of[:, 0]
+    slot0_left = np.where(slot0_track == 0, left_track[segment], ~left_track[segment])
+    slot1_left = ~slot0_left
+    wrong = np.where(seen[:, 0], ~slot0_left, slot1_left)  # the seen detections' labels wrong
+    return decided[segment] & wrong & seen.any(axis=1)
 
 
 def _detection_centres(xy, score) -> NDArray[np.float64]:
