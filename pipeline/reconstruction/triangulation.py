@@ -20,7 +20,11 @@ work, float64 3x3 solves):
    anything else; an "in" detection is added to the final inlier set, and the point refitted with
    it, even where RANSAC rejected it (a forced-in detection still needs a point: with fewer than
    ``min_views`` inliers in all there is none).
-5. **Two hands.** Two wrong detections that agree (in two views of four, say) make a point that
+5. **Two hands.** Before anything else, each camera's whole-hand detections are given to the
+   hands they show (:mod:`pipeline.reconstruction.hand_identity`: a detector's left/right labels
+   are wrong in some views and frames), and a camera-frame whose joints are still mostly
+   outliers after the solve is judged again against the hands triangulated from all views.
+   Two wrong detections that agree (in two views of four, say) make a point that
    RANSAC cannot tell from the right one. Two kinds are caught afterwards: a joint that landed on
    the other hand's same joint (the detector gave it to the wrong hand) is solved again without
    the detections the hands share, which then go back to the hand they fit; and a joint farther
@@ -28,6 +32,10 @@ work, float64 3x3 solves):
 6. Points with fewer than ``min_views`` inliers are not triangulated (NaN, no inliers). The
    reprojection error of every detection, inlier or not, is measured against the final point in
    the distorted image.
+
+Where the session's detector has a profile (:mod:`pipeline.data.detector_sources`), the points
+the detections agree on (the detector's landmarks) are moved to the hand model's joints
+(:mod:`pipeline.reconstruction.landmarks`); the landmarks are kept beside them.
 
 Thresholds (see ``docs/triangulation.md`` for how they were chosen): a detection of score ``s`` is
 an inlier when its reprojection error is below ``threshold * (1 + widening * (1 - s))``, widened
@@ -804,7 +812,8 @@ def _in_hand_order(inputs, order, frames: int):
 def _settle_hand_identities(
     solver: _RansacSolver, calibration, inputs, xyz, inliers, reproj, source
 ):
-    """Give every camera's hand detections to the hands they show, solving again in place.
+    """What :mod:`hand_identity` left, after the solve: every camera's hand detections to the
+    hands they show, solving again in place.
 
     A real detector labels a whole hand left or right per view, and gets it wrong in some views
     and frames (or finds one hand twice): RANSAC then drops a swapped view's joints as outliers,
@@ -814,7 +823,8 @@ def _settle_hand_identities(
     nearer it than its own (:data:`_IDENTITY_MARGIN`), is given to the other hand (the two swap);
     where the other detection fits its own hand, it is the same hand found twice and is set
     aside. Camera-frames holding a person's verdicts keep their labels. The frames changed are
-    solved again, for :data:`_IDENTITY_ROUNDS` rounds.
+    solved again, for :data:`_IDENTITY_ROUNDS` rounds. ``source`` (C, F, 2) is the detected
+    hand each hand took before (the identities' ``order``).
 
     Returns
     -------
