@@ -96,12 +96,9 @@ class HandIdentities:
     order
         ``(C, F, 2)`` int8: for each hand (0 left, 1 right) the detected hand of that camera and
         frame that shows it, -1 for none.
-    centres
-        ``(F, 2, 3)`` the hands' centres found (metres, NaN where not found), left then right.
     """
 
     order: NDArray[np.int8]
-    centres: NDArray[np.float64]
 
 
 def settle_hand_identities(
@@ -149,14 +146,13 @@ def settle_hand_identities(
     margin = _label_vote(matched, score)
     left_first = _left_first(margin, points)
     detected = np.asarray(score).max(axis=-1) > 0  # (C, F, 2)
-    hands = np.where(left_first[:, None, None], points, points[:, ::-1])
     sides = np.where(left_first[None, :, None, None], gaps, gaps[..., ::-1])  # to left, right
     order = _order(matched, aside, left_first, detected & ~aside, sides)
     # Back to the detected slots: where a flicker was undone, slot s was detected as 1 - s.
     order = np.where(flicker[..., None] & (order >= 0), 1 - order, order)
     if frozen is not None:
         order[frozen] = np.arange(HANDS)
-    return HandIdentities(order=order.astype(np.int8), centres=hands)
+    return HandIdentities(order=order.astype(np.int8))
 
 
 #: Frames per block: a block's candidate distances take about 30 MB.
